@@ -1,0 +1,1 @@
+"""Product-of-experts push prediction, baselines and simplified physics."""

@@ -1,0 +1,1 @@
+"""Golem-style kinematics, IK, path planning and push trajectories for the Katana."""

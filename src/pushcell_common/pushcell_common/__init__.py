@@ -1,0 +1,1 @@
+"""Shared, ROS-free core of the PushCell cell: rigid-body math, object shapes, trial bags, CLI."""

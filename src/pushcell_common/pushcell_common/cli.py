@@ -1,0 +1,91 @@
+"""The `pushcell` command line: launch/run here, everything else from the project's packages.
+
+Packages add subcommands through the entry-point group `pushcell.commands` (value
+`module:register`, where register(subparsers) adds one argparse sub-parser and sets its
+`func`), and benchmarks through `pushcell.benchmarks` (value `module:main`, main(argv) -> int,
+run as `pushcell bench NAME [--quick] ...`). So the CLI never imports a node package itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import metadata
+
+from pushcell_common.launcher import LaunchError, launch, run
+
+COMMAND_GROUP = "pushcell.commands"
+BENCH_GROUP = "pushcell.benchmarks"
+
+
+def _entry_points(group: str) -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=group)}
+
+
+def _cmd_launch(args: argparse.Namespace) -> int:
+    try:
+        return launch(args.file)
+    except LaunchError as exc:
+        print(f"pushcell launch: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    try:
+        return run(args.package, args.executable, args.args)
+    except LaunchError as exc:
+        print(f"pushcell run: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    benches = _entry_points(BENCH_GROUP)
+    if args.name not in benches:
+        print(
+            f"pushcell bench: unknown benchmark {args.name!r} (available: {', '.join(sorted(benches)) or 'none'})",
+            file=sys.stderr,
+        )
+        return 2
+    main = benches[args.name].load()
+    argv = (["--quick"] if args.quick else []) + args.args
+    return int(main(argv) or 0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pushcell", description="PushCell robot cell tools")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("launch", help="start the nodes of a launch YAML file as separate processes")
+    p.add_argument("file")
+    p.set_defaults(func=_cmd_launch)
+
+    p = sub.add_parser("run", help="start one node executable, like `ros2 run`")
+    p.add_argument("package")
+    p.add_argument("executable")
+    p.add_argument("args", nargs=argparse.REMAINDER, help="arguments, e.g. --ros-args -p name:=value")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("bench", help="run a benchmark; its last output line is one JSON object")
+    p.add_argument("name")
+    p.add_argument("--quick", action="store_true", help="a short run")
+    p.add_argument("args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=_cmd_bench)
+
+    for name, ep in sorted(_entry_points(COMMAND_GROUP).items()):
+        try:
+            register = ep.load()
+        except Exception as exc:
+            print(f"pushcell: warning: command {name!r} unavailable: {exc}", file=sys.stderr)
+            continue
+        register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

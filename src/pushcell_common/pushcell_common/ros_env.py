@@ -1,0 +1,58 @@
+"""Networking rule of the cell: DDS discovery on loopback only, one ROS_DOMAIN_ID per run.
+
+Every entry point that starts rclpy calls `ensure_localhost_discovery()` before rclpy.init.
+Tests and tools that start a cell of their own call `claim_domain_id()` to get a domain no
+other concurrent run on this machine holds (a lock file per domain).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import tempfile
+from pathlib import Path
+
+DISCOVERY_VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+DOMAIN_VARIABLE = "ROS_DOMAIN_ID"
+# Domains 1..100: with LOCALHOST discovery every domain's ports stay below 65535.
+_FIRST_DOMAIN = 1
+_LAST_DOMAIN = 100
+_held_locks: list[int] = []
+
+
+def ensure_localhost_discovery(environ: dict[str, str] | None = None) -> dict[str, str]:
+    """Set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the user set it; returns environ."""
+    env = os.environ if environ is None else environ
+    env.setdefault(DISCOVERY_VARIABLE, "LOCALHOST")
+    return env
+
+
+def claim_domain_id(start: int | None = None) -> int:
+    """Lock and return a ROS domain id no other process on this machine holds.
+
+    The lock lives as long as this process (it is released when the process exits), so child
+    processes started with the id share it safely.
+    """
+    lock_dir = Path(tempfile.gettempdir()) / "pushcell-ros-domains"
+    lock_dir.mkdir(exist_ok=True)
+    span = _LAST_DOMAIN - _FIRST_DOMAIN + 1
+    first = (os.getpid() if start is None else start) % span
+    for k in range(span):
+        domain = _FIRST_DOMAIN + (first + k) % span
+        fd = os.open(lock_dir / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _held_locks.append(fd)
+        return domain
+    raise RuntimeError("no free ROS domain id in 1..100 (too many concurrent runs)")
+
+
+def isolated_ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """A copy of the environment with loopback discovery and a freshly claimed domain id."""
+    env = dict(os.environ if base is None else base)
+    env[DISCOVERY_VARIABLE] = "LOCALHOST"
+    env[DOMAIN_VARIABLE] = str(claim_domain_id())
+    return env
