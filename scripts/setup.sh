@@ -20,6 +20,11 @@ inputs_hash() {
   } | sha256sum | cut -d' ' -f1
 }
 
+# One set-up at a time (several shells or helpers may call make setup at once).
+mkdir -p "$ROOT/build"
+exec 9>"$ROOT/build/.setup.lock"
+flock 9
+
 want=$(inputs_hash)
 if [[ -f $STAMP && "$(cat "$STAMP")" == "$want" && -x $VENV/bin/python ]]; then
   echo "setup: up to date ($VENV)"
@@ -65,6 +70,10 @@ for setup_py in src/*/setup.py; do
   touch "$index/$pkg"
   mkdir -p "$VENV/share/$pkg"
   cp "src/$pkg/package.xml" "$VENV/share/$pkg/package.xml"
+  # Package data a node finds through the ament index (urdf/, config/, launch/ ...).
+  for data_dir in urdf config launch models data; do
+    [[ -d src/$pkg/$data_dir ]] && ln -sfn "$ROOT/src/$pkg/$data_dir" "$VENV/share/$pkg/$data_dir"
+  done
 done
 ln -sf ../lib/pushcell_common/pushcell "$VENV/bin/pushcell"
 
