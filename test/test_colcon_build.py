@@ -38,7 +38,7 @@ def test_colcon_build_installs_every_executable(tmp_path):
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     packages = sorted(p.parent.name for p in (ROOT / "src").glob("*/package.xml"))
-    assert "push_interfaces" in packages and len(packages) == 7
+    assert "push_interfaces" in packages and len(packages) == 8
     for pkg in packages:
         assert (tmp_path / "install" / pkg / "share" / pkg / "package.xml").is_file(), pkg
         setup_py = ROOT / "src" / pkg / "setup.py"

@@ -1,0 +1,1 @@
+"""Bring-up of the whole PushCell cell: launch files, parameters and the main job."""
