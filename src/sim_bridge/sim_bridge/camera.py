@@ -1,0 +1,170 @@
+"""The fixed table camera: rgb8 images from pybullet and intrinsics that match them exactly.
+
+Camera frame in the OpenCV convention (x right, y down, z forward, pixel (u, v) = K (x/z, y/z),
+pixel centres at integer coordinates). pybullet's view matrix is OpenGL (camera looking along
+-z, y up): camera_cv = diag(1, -1, -1) camera_gl.
+
+Intrinsics of ER_TINY_RENDERER (toolchain.md, verified in test_camera.py by projecting known 3-D
+points and unprojecting the depth buffer): fx = fy = P[0,0] W / 2 (= P[1,1] H / 2), cx = W / 2,
+cy = H / 2 - 1, no distortion.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+import pybullet
+from pushcell_common.rigid_body import Array, make_transform, transform_inverse
+
+# Default placement: above and to the side of the push area around (0, 0.35) m, looking at it
+# obliquely (so the upright flange and its crease are visible), clear of the arm's workspace.
+DEFAULT_EYE = (0.35, 0.70, 0.55)
+DEFAULT_TARGET = (0.0, 0.33, 0.02)
+DEFAULT_VERTICAL_FOV_DEG = 45.0
+GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def look_at(eye: Array, target: Array, up: Array = (0.0, 0.0, 1.0)) -> Array:
+    """world_from_camera (4x4, OpenCV axes) of a camera at eye looking at target."""
+    eye = np.asarray(eye, float)
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: viewing direction parallel to up")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return make_transform(np.column_stack([x, y, z]), eye)
+
+
+class TableCamera:
+    """Fixed pinhole camera over the table.
+
+    width, height: image size (px); rate_hz: publishing rate (used by sim_node);
+    vertical_fov_deg: vertical field of view; world_from_camera: 4x4 pose (OpenCV axes), default
+    look_at(DEFAULT_EYE, DEFAULT_TARGET); near, far: clipping planes (m);
+    noise_std: std of additive Gaussian pixel noise (intensity units, 0 = off);
+    blur_sigma: Gaussian blur sigma in pixels (0 = off); seed: of the noise generator.
+    """
+
+    def __init__(
+        self,
+        width: int = 640,
+        height: int = 480,
+        *,
+        rate_hz: float = 15.0,
+        vertical_fov_deg: float = DEFAULT_VERTICAL_FOV_DEG,
+        world_from_camera: Array | None = None,
+        near: float = 0.05,
+        far: float = 5.0,
+        noise_std: float = 0.0,
+        blur_sigma: float = 0.0,
+        seed: int = 0,
+        shadows: bool = False,
+    ) -> None:
+        if int(width) <= 0 or int(height) <= 0:
+            raise ValueError(f"width/height: must be positive, got {width}x{height}")
+        if not 1.0 <= vertical_fov_deg <= 170.0:
+            raise ValueError(f"vertical_fov_deg: must be in [1, 170], got {vertical_fov_deg}")
+        if noise_std < 0 or blur_sigma < 0:
+            raise ValueError("noise_std/blur_sigma: must be >= 0")
+        self.width = int(width)
+        self.height = int(height)
+        self.rate_hz = float(rate_hz)
+        self.vertical_fov_deg = float(vertical_fov_deg)
+        self.near = float(near)
+        self.far = float(far)
+        self.noise_std = float(noise_std)
+        self.blur_sigma = float(blur_sigma)
+        self.shadows = bool(shadows)
+        self.rng = np.random.default_rng(seed)
+        self.world_from_camera = (
+            look_at(DEFAULT_EYE, DEFAULT_TARGET) if world_from_camera is None else np.asarray(world_from_camera, float)
+        )
+        aspect = self.width / self.height
+        self._projection = pybullet.computeProjectionMatrixFOV(self.vertical_fov_deg, aspect, self.near, self.far)
+
+    # --------------------------------------------------------------- geometry
+
+    @property
+    def camera_from_world(self) -> Array:
+        return transform_inverse(self.world_from_camera)
+
+    def view_matrix(self) -> list[float]:
+        """pybullet view matrix (column-major OpenGL) of world_from_camera."""
+        gl_from_world = GL_FROM_CV @ self.camera_from_world
+        return [float(v) for v in gl_from_world.T.reshape(-1)]
+
+    def projection_matrix(self) -> list[float]:
+        return list(self._projection)
+
+    def intrinsics(self) -> Array:
+        """3x3 K of the rendered images (tiny renderer): fx = fy = P[0,0] W/2, cx = W/2, cy = H/2 - 1."""
+        p00 = self._projection[0]
+        f = p00 * self.width / 2.0
+        return np.array([[f, 0.0, self.width / 2.0], [0.0, f, self.height / 2.0 - 1.0], [0.0, 0.0, 1.0]])
+
+    def camera_info(self) -> dict[str, Any]:
+        """sensor_msgs/CameraInfo fields: width, height, distortion_model, d, k, r, p (row-major)."""
+        k = self.intrinsics()
+        p = np.zeros((3, 4))
+        p[:, :3] = k
+        return {
+            "width": self.width,
+            "height": self.height,
+            "distortion_model": "plumb_bob",
+            "d": [0.0] * 5,
+            "k": [float(v) for v in k.reshape(-1)],
+            "r": [float(v) for v in np.eye(3).reshape(-1)],
+            "p": [float(v) for v in p.reshape(-1)],
+            "K": k,
+            "P": p,
+        }
+
+    def project(self, points_world: Array) -> Array:
+        """Pixel coordinates (..., 2) of world points (..., 3)."""
+        pts = np.asarray(points_world, float)
+        cam = pts @ self.camera_from_world[:3, :3].T + self.camera_from_world[:3, 3]
+        uvw = cam @ self.intrinsics().T
+        return uvw[..., :2] / uvw[..., 2:3]
+
+    @property
+    def fov_horizontal_deg(self) -> float:
+        k = self.intrinsics()
+        return math.degrees(2.0 * math.atan(self.width / 2.0 / k[0, 0]))
+
+    # --------------------------------------------------------------- rendering
+
+    def _raw(self, world: Any) -> tuple[Any, Any]:
+        client = world.client if hasattr(world, "client") else world
+        _w, _h, rgba, depth, _seg = client.getCameraImage(
+            self.width,
+            self.height,
+            viewMatrix=self.view_matrix(),
+            projectionMatrix=self._projection,
+            renderer=pybullet.ER_TINY_RENDERER,
+            shadow=1 if self.shadows else 0,
+            flags=pybullet.ER_NO_SEGMENTATION_MASK,
+        )
+        return rgba, depth
+
+    def render(self, world: Any) -> np.ndarray:
+        """rgb8 image (H, W, 3) uint8 of a CellWorld (or a bullet client), noise/blur applied."""
+        rgba, _ = self._raw(world)
+        rgb = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3])
+        if self.blur_sigma > 0:
+            rgb = cv2.GaussianBlur(rgb, (0, 0), self.blur_sigma)
+        if self.noise_std > 0:
+            noisy = rgb.astype(np.float32) + self.rng.normal(0.0, self.noise_std, rgb.shape).astype(np.float32)
+            rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        return rgb
+
+    def render_depth(self, world: Any) -> np.ndarray:
+        """Metric depth along the optical axis (H, W) float64 (m)."""
+        _, depth = self._raw(world)
+        d = np.asarray(depth, dtype=float).reshape(self.height, self.width)
+        n, f = self.near, self.far
+        return f * n / (f - (f - n) * d)

@@ -1,0 +1,79 @@
+"""Physics settings of the simulated cell, in one place.
+
+toolchain.md lists the pybullet settings that gave plausible slides, rotations, tips and topples
+of a pushed polyflap: time step 1/240 s, 100 solver iterations, deterministic overlapping pairs,
+restitution 0, lateral friction table 1.0 / object 0.5 / finger 0.3 (Bullet multiplies the two
+bodies' coefficients, so object-table is 0.5 and finger-object 0.15). Outcomes depend on the
+solver iterations and the step size, so they are fixed here and every world is built from a
+`PhysicsSettings` value.
+
+`REALITY` is a small perturbation of `NOMINAL` (friction, mass, centre of mass, contact
+stiffness) standing in for "the real cell" of the later experiments (thesis Sec. 5.4.4: a
+simulator tuned by hand never matches reality exactly).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+
+@dataclass(frozen=True)
+class PhysicsSettings:
+    """Every setting that changes the outcome of a simulated push.
+
+    time_step: physics step (s); solver_iterations: Bullet's numSolverIterations;
+    deterministic_overlapping_pairs: Bullet's deterministicOverlappingPairs (1 = reproducible
+    contact order); gravity (m/s^2, along -z); *_friction: lateral friction coefficients (Bullet
+    multiplies the two bodies' values); restitution for every body; spinning/rolling friction of
+    the object; object_mass_scale multiplies the ObjectShape mass; object_com_offset (m, body
+    frame) moves the centre of mass away from the uniform-density one; contact_stiffness and
+    contact_damping (None = Bullet's rigid contacts) soften object contacts.
+    """
+
+    time_step: float = 1.0 / 240.0
+    solver_iterations: int = 100
+    deterministic_overlapping_pairs: int = 1
+    gravity: float = 9.81
+    table_friction: float = 1.0
+    object_friction: float = 0.5
+    finger_friction: float = 0.3
+    restitution: float = 0.0
+    object_spinning_friction: float = 0.0
+    object_rolling_friction: float = 0.0
+    object_mass_scale: float = 1.0
+    object_com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    contact_stiffness: float | None = None
+    contact_damping: float | None = None
+    finger_max_force: float = 200.0
+    arm_position_gain: float = 0.3
+    arm_velocity_gain: float = 1.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+NOMINAL = PhysicsSettings()
+
+# The "reality" set: 20 % more table friction, 10 % less object friction, 8 % heavier, centre of
+# mass 3 mm off along the hinge and 2 mm higher, slightly soft contacts (a sheet-metal flap on a
+# real table), a little spinning friction.
+REALITY = replace(
+    NOMINAL,
+    table_friction=1.2,
+    object_friction=0.45,
+    object_mass_scale=1.08,
+    object_com_offset=(0.003, 0.0, 0.002),
+    object_spinning_friction=0.001,
+    contact_stiffness=3.0e4,
+    contact_damping=60.0,
+)
+
+PRESETS: dict[str, PhysicsSettings] = {"nominal": NOMINAL, "reality": REALITY}
+
+
+def physics_preset(name: str) -> PhysicsSettings:
+    """The named settings set ('nominal' or 'reality'); ValueError names the choices."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"physics: unknown preset {name!r} (expected one of {sorted(PRESETS)})") from None
