@@ -3,6 +3,7 @@
 import os
 
 import pytest
+
 from pushcell_common.ros_env import claim_domain_id, isolated_ros_environment
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

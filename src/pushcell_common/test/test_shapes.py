@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+
 from pushcell_common.shapes import ObjectShape, ShapeError
 
 

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import (
     FINGER_TOPIC,
