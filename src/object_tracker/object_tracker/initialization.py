@@ -1,0 +1,174 @@
+"""Finding the object without a pose: search its stable resting poses on the table.
+
+1. Segment what is not table: the table's colour is the median colour of the pixels whose
+   rays meet the table plane (z = 0); foreground is far from it (at about 160 px width).
+2. For every foreground blob, every stable resting pose of the shape
+   (ObjectShape.stable_resting_poses) and a yaw grid, place the object on the table under the
+   blob (its centre of mass on the blob's viewing ray), align the rendered silhouette's centroid
+   with the blob's, and score the silhouette overlap (intersection over union).
+3. Refine the best candidates with the edge tracker's coarse-to-fine moving edges and keep the
+   one with the highest edge confidence.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from object_tracker.model import Camera
+from pushcell_common.rigid_body import Array, euler_to_matrix, make_transform, transform_points
+from pushcell_common.shapes import ObjectShape
+
+
+class RestingPoseSearch:
+    """Resting-pose x (x, y, yaw) search for the object on the table, refined by the tracker."""
+
+    def __init__(
+        self,
+        shape: ObjectShape,
+        camera: Camera,
+        world_from_camera: Array,
+        tracker=None,
+        yaw_step_deg: float = 15.0,
+        work_width: int = 160,
+        colour_threshold: float = 35.0,
+        candidates: int = 6,
+        near_radius: float = 0.2,
+    ) -> None:
+        self.shape = shape
+        self.camera = camera
+        self.world_from_camera = np.asarray(world_from_camera, float)
+        self.tracker = tracker
+        self.factor = min(1.0, work_width / camera.width)
+        self.small = camera.scaled(self.factor)
+        self.yaws = np.radians(np.arange(0.0, 360.0, yaw_step_deg))
+        self.colour_threshold = colour_threshold
+        self.candidates = candidates
+        self.near_radius = near_radius
+        self.rest_poses = shape.stable_resting_poses()
+        com = shape.center_of_mass()
+        self.rest_com = [transform_points(p, com[None])[0] for p in self.rest_poses]
+        self.plate_corners = [p.corners() for p in shape.plates]
+        # Table pixels: rays of the work image that meet z = 0 in front of the camera.
+        h, w = self.small.height, self.small.width
+        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), axis=-1).reshape(-1, 2).astype(float)
+        rays = self.small.ray(grid) @ self.world_from_camera[:3, :3].T
+        origin = self.world_from_camera[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -origin[2] / rays[:, 2]
+        self.table_pixels = ((t > 0) & np.isfinite(t)).reshape(h, w)
+
+    def _ground_point(self, pixel: Array, height: float) -> Array | None:
+        """Where the viewing ray of a work-image pixel meets the plane z = height."""
+        ray = self.world_from_camera[:3, :3] @ self.small.ray(np.asarray(pixel, float)[None])[0]
+        origin = self.world_from_camera[:3, 3]
+        if abs(ray[2]) < 1e-9:
+            return None
+        t = (height - origin[2]) / ray[2]
+        return origin + t * ray if t > 0 else None
+
+    def foreground(self, rgb: np.ndarray) -> np.ndarray:
+        """Boolean mask (work resolution) of pixels unlike the table."""
+        small = cv2.resize(rgb, (self.small.width, self.small.height), interpolation=cv2.INTER_AREA).astype(np.float32)
+        table = np.median(small[self.table_pixels], axis=0) if self.table_pixels.any() else np.median(small, (0, 1))
+        dist = np.linalg.norm(small - table, axis=2)
+        mask = ((dist > self.colour_threshold) & self.table_pixels).astype(np.uint8)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+        return mask.astype(bool)
+
+    def _silhouettes(self, poses: Array, shape_hw: tuple[int, int]) -> list[np.ndarray]:
+        camera_from_world = np.linalg.inv(self.world_from_camera)
+        out = []
+        corners = [
+            transform_points(camera_from_world @ poses, c[None].repeat(len(poses), 0)) for c in self.plate_corners
+        ]
+        for k in range(len(poses)):
+            mask = np.zeros(shape_hw, np.uint8)
+            for pc in corners:
+                pts = pc[k]
+                if np.any(pts[:, 2] < 1e-3):
+                    continue
+                px = self.small.project(pts)
+                hull = cv2.convexHull(np.round(px * 8).astype(np.int32))
+                cv2.fillConvexPoly(mask, hull, 1, lineType=cv2.LINE_8, shift=3)
+            out.append(mask.astype(bool))
+        return out
+
+    def candidate_poses(self, rgb: np.ndarray, near: Array | None = None) -> list[tuple[float, Array]]:
+        """(IoU, world pose) candidates, best first."""
+        mask = self.foreground(rgb)
+        count, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        blobs = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= 12]
+        scored: list[tuple[float, Array]] = []
+        for blob in blobs:
+            blob_mask = labels == blob
+            centroid = centroids[blob]
+            if near is not None:
+                g = self._ground_point(centroid, 0.02)
+                if g is None or np.linalg.norm(g[:2] - near[:2]) > self.near_radius:
+                    continue
+            for rest, com in zip(self.rest_poses, self.rest_com):
+                g = self._ground_point(centroid, float(com[2]))
+                if g is None:
+                    continue
+                poses = []
+                for yaw in self.yaws:
+                    rz = make_transform(euler_to_matrix([0.0, 0.0, yaw]), np.zeros(3))
+                    pose = rz @ rest
+                    c = transform_points(pose, self.shape.center_of_mass()[None])[0]
+                    pose[:2, 3] += g[:2] - c[:2]
+                    poses.append(pose)
+                poses = np.array(poses)
+                # Align silhouette centroids with the blob's (one step along the table plane).
+                sils = self._silhouettes(poses, blob_mask.shape)
+                for k, sil in enumerate(sils):
+                    ys, xs = np.nonzero(sil)
+                    if len(xs) == 0:
+                        continue
+                    a = self._ground_point(np.array([xs.mean(), ys.mean()]), float(com[2]))
+                    if a is not None:
+                        poses[k, :2, 3] += g[:2] - a[:2]
+                sils = self._silhouettes(poses, blob_mask.shape)
+                for pose, sil in zip(poses, sils):
+                    inter = np.count_nonzero(sil & blob_mask)
+                    union = np.count_nonzero(sil | blob_mask)
+                    if union:
+                        scored.append((inter / union, pose))
+        scored.sort(key=lambda item: -item[0])
+        return scored
+
+    def search(self, image: np.ndarray, rgb: np.ndarray, near: Array | None = None) -> tuple[Array, float] | None:
+        """Best (world pose, confidence) or None when nothing like the object is in view.
+
+        image: the tracker's prepared image of rgb; near: look first around this world point.
+        """
+        cands = self.candidate_poses(rgb, near)
+        if not cands and near is not None:
+            cands = self.candidate_poses(rgb, None)
+        if not cands:
+            return None
+        chosen: list[Array] = []
+        for _iou, pose in cands:
+            if any(_close(pose, c) for c in chosen):
+                continue
+            chosen.append(pose)
+            if len(chosen) >= self.candidates:
+                break
+        if self.tracker is None:
+            return chosen[0], cands[0][0]
+        best = None
+        radii = (0.05, *self.tracker.settings.radii)
+        for pose in chosen:
+            refined, conf = self.tracker.refine(image, pose, radii=radii)
+            if best is None or conf > best[1]:
+                best = (refined, conf)
+        return best
+
+
+def _close(a: Array, b: Array, distance: float = 0.01, angle: float = math.radians(20)) -> bool:
+    if np.linalg.norm(a[:3, 3] - b[:3, 3]) > distance:
+        return False
+    c = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+    return math.acos(max(-1.0, min(1.0, c))) < angle

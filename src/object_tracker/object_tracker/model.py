@@ -1,0 +1,227 @@
+"""Edge model of an ObjectShape for model-based tracking, and the pinhole camera.
+
+The model is the set of plate edges of pushcell_common.shapes.ObjectShape, sampled at a fixed
+spacing in the body frame. Per view it keeps the edges that show in the image:
+- silhouette edges (one adjacent face towards the camera, the other away) and crease edges
+  (both adjacent faces towards the camera);
+- thin plates (one extent below `thin_ratio` of the largest): not the rim edges, i.e. neither
+  the short edges across the thickness nor the crease between a rim face and a large face
+  (the rim is a few pixels wide; its silhouette edge stays);
+- not edges inside another plate or where two plates' faces continue flush (the back of a
+  polyflap's hinge), found once from the body-frame geometry;
+- not samples hidden behind another plate (a ray-box test per view).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pushcell_common.rigid_body import Array
+from pushcell_common.shapes import ObjectShape
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera (no distortion): 3x3 matrix K and the image size."""
+
+    K: Array
+    width: int
+    height: int
+
+    @classmethod
+    def from_camera_info(cls, info: Any) -> Camera:
+        """From a sensor_msgs/CameraInfo (or anything with width, height, k; dicts too).
+
+        Raises ValueError naming the field when the message cannot describe a camera.
+        """
+
+        def get(name: str) -> Any:
+            return info[name] if isinstance(info, dict) else getattr(info, name)
+
+        width, height = int(get("width")), int(get("height"))
+        if width <= 0 or height <= 0:
+            raise ValueError(f"camera_info: width/height must be positive, got {width}x{height}")
+        k = np.asarray(get("k"), dtype=float).reshape(-1)
+        if k.size != 9 or not np.all(np.isfinite(k)):
+            raise ValueError("camera_info.k: expected 9 finite numbers")
+        K = k.reshape(3, 3)
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise ValueError(f"camera_info.k: focal lengths must be positive, got {K[0, 0]}, {K[1, 1]}")
+        return cls(K, width, height)
+
+    def scaled(self, factor: float) -> Camera:
+        """The same camera for an image resized by factor (pixel centres at integer coordinates)."""
+        K = self.K.copy()
+        K[:2] *= factor
+        K[0, 2] = (self.K[0, 2] + 0.5) * factor - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) * factor - 0.5
+        return Camera(K, round(self.width * factor), round(self.height * factor))
+
+    def project(self, points_camera: Array) -> Array:
+        """Camera-frame points (N, 3) -> pixels (N, 2)."""
+        z = np.maximum(points_camera[:, 2], 1e-6)
+        return np.column_stack(
+            [
+                self.K[0, 0] * points_camera[:, 0] / z + self.K[0, 2],
+                self.K[1, 1] * points_camera[:, 1] / z + self.K[1, 2],
+            ]
+        )
+
+    def ray(self, pixels: Array) -> Array:
+        """Pixels (N, 2) -> unnormalised camera-frame ray directions (N, 3) with z = 1."""
+        return np.column_stack(
+            [
+                (pixels[:, 0] - self.K[0, 2]) / self.K[0, 0],
+                (pixels[:, 1] - self.K[1, 2]) / self.K[1, 1],
+                np.ones(len(pixels)),
+            ]
+        )
+
+
+@dataclass
+class EdgeSamples:
+    """Visible model edge samples of one view."""
+
+    points: Array  # (N, 3) body frame
+    directions: Array  # (N, 3) body-frame edge direction
+
+
+class EdgeModel:
+    """Sampled plate edges of an ObjectShape with their adjacent faces."""
+
+    def __init__(self, shape: ObjectShape, spacing: float = 0.004, thin_ratio: float = 0.2) -> None:
+        self.shape = shape
+        self.spacing = float(spacing)
+        points, dirs, normals, rim_face, plate_index = [], [], [], [], []
+        for index, plate in enumerate(shape.plates):
+            h = plate.half_extents
+            thin_axis = int(np.argmin(h)) if h.min() < thin_ratio * h.max() else -1
+            corners = plate.corners()
+            for i, j in plate.edges():
+                axis = int(np.log2(i ^ j))
+                if axis == thin_axis:
+                    continue  # short rim edge across the thickness
+                others = [a for a in range(3) if a != axis]
+                face_normals, face_is_rim = [], []
+                for a in others:
+                    sign = 1.0 if i & (1 << a) else -1.0
+                    face_normals.append(plate.rotation[:, a] * sign)
+                    face_is_rim.append(thin_axis >= 0 and a != thin_axis)
+                a, b = corners[i], corners[j]
+                length = float(np.linalg.norm(b - a))
+                count = max(2, int(np.ceil(length / self.spacing)))
+                s = (np.arange(count) + 0.5) / count
+                pts = a + s[:, None] * (b - a)
+                points.append(pts)
+                dirs.append(np.repeat(((b - a) / length)[None], count, axis=0))
+                normals.append(np.repeat(np.array(face_normals)[None], count, axis=0))
+                rim_face.append(np.repeat(np.array(face_is_rim)[None], count, axis=0))
+                plate_index.append(np.full(count, index))
+        self.points = np.concatenate(points)
+        self.directions = np.concatenate(dirs)
+        self.face_normals = np.concatenate(normals)  # (N, 2, 3)
+        self.rim_face = np.concatenate(rim_face)  # (N, 2)
+        self.plate_index = np.concatenate(plate_index)
+        keep = self._real_edges()
+        for name in ("points", "directions", "face_normals", "rim_face", "plate_index"):
+            setattr(self, name, getattr(self, name)[keep])
+        # Plates as (centre, rotation, half extents) for the ray test.
+        self._plates = [(p.center, p.rotation, p.half_extents) for p in shape.plates]
+
+    def _inside_other(self, points: Array, margin: float = 1e-6) -> Array:
+        """(N,) True where a point is inside a plate other than its own."""
+        out = np.zeros(len(points), bool)
+        for index, plate in enumerate(self.shape.plates):
+            local = (points - plate.center) @ plate.rotation
+            inside = np.all(np.abs(local) < plate.half_extents - margin, axis=-1)
+            out |= inside & (self.plate_index != index)
+        return out
+
+    def _real_edges(self) -> Array:
+        """Samples that are edges of the union of plates (not inside, not flush continuations)."""
+        p = self.points
+        keep = ~self._inside_other(p, 1e-5)
+        eps = 0.25 * min(float(pl.half_extents.min()) for pl in self.shape.plates)
+        n = self.face_normals
+        for face, other in ((0, 1), (1, 0)):
+            beyond = p + eps * n[:, other]
+            flush = self._inside_other(beyond - eps * n[:, face]) & ~self._inside_other(beyond + eps * n[:, face])
+            keep &= ~flush
+        return keep
+
+    def visible(self, camera_from_body: Array) -> Array:
+        """Indices of the samples that show as image edges from this pose."""
+        r, t = camera_from_body[:3, :3], camera_from_body[:3, 3]
+        eye = -r.T @ t  # camera centre in the body frame
+        to_eye = eye - self.points
+        facing = np.einsum("nkj,nj->nk", self.face_normals, to_eye) > 0.0
+        silhouette = facing[:, 0] ^ facing[:, 1]
+        crease = facing[:, 0] & facing[:, 1] & ~self.rim_face.any(axis=1)
+        show = silhouette | crease
+        if len(self._plates) > 1:
+            show &= ~self._occluded(eye, show)
+        return np.flatnonzero(show)
+
+    def _occluded(self, eye: Array, candidates: Array) -> Array:
+        """Samples whose line of sight passes through another plate (slab test, 1 mm margin)."""
+        out = np.zeros(len(self.points), bool)
+        idx = np.flatnonzero(candidates)
+        pts = self.points[idx]
+        for index, (c, rot, h) in enumerate(self._plates):
+            sel = self.plate_index[idx] != index
+            if not sel.any():
+                continue
+            o = (eye - c) @ rot
+            q = (pts[sel] - c) @ rot
+            d = q - o
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
+                t1 = (-h - o) * inv
+                t2 = (h - o) * inv
+            t_near = np.minimum(t1, t2).max(axis=1)
+            t_far = np.maximum(t1, t2).min(axis=1)
+            dist = np.linalg.norm(d, axis=1)
+            hit = (t_near < t_far) & (t_near > 0.0) & ((1.0 - t_near) * dist > 1e-3)
+            out[idx[sel]] |= hit
+        return out
+
+
+def body_symmetries(shape: ObjectShape, tolerance: float | None = None) -> list[Array]:
+    """Body-frame rigid transforms S (4x4) that map the object onto itself: object at T and at
+    T S look the same.
+
+    Candidates are the 24 rotations permuting the body axes, about the vertices' centroid; one
+    is kept when every rotated vertex lies within `tolerance` of a vertex. The default
+    tolerance is 1e-4 m, or 1.5 plate thicknesses for thin-plate objects, whose flanges a
+    camera cannot tell apart closer than their thickness (the standard polyflap's flange swap,
+    180 degrees about (0, 1, 1)/sqrt(2)). The identity comes first.
+    """
+    verts = shape.vertices()
+    if tolerance is None:
+        thin = [
+            float(2 * p.half_extents.min()) for p in shape.plates if p.half_extents.min() < 0.2 * p.half_extents.max()
+        ]
+        tolerance = 1.5 * max(thin) if thin else 1e-4
+    centroid = verts.mean(axis=0)
+    out = []
+    import itertools
+
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            r = np.zeros((3, 3))
+            for row, (col, s) in enumerate(zip(perm, signs)):
+                r[row, col] = s
+            if np.linalg.det(r) < 0:
+                continue
+            moved = (verts - centroid) @ r.T + centroid
+            d = np.linalg.norm(moved[:, None, :] - verts[None, :, :], axis=2).min(axis=1)
+            if d.max() <= tolerance:
+                s_t = np.eye(4)
+                s_t[:3, :3] = r
+                s_t[:3, 3] = centroid - r @ centroid
+                out.append(s_t)
+    out.sort(key=lambda s: float(np.abs(s - np.eye(4)).sum()))
+    return out

@@ -1,0 +1,232 @@
+"""Model-based 6-DoF tracker of the pushed object (ROS-free).
+
+`EdgeTracker` keeps the object's pose (body in world) from frame to frame:
+- prediction: a constant-velocity motion prior (the twist between the last two poses,
+  applied again), or a pose supplied by a predictor through `update(..., prior_pose=...)` or a
+  `prior` callable;
+- correction: moving edges (object_tracker.edges) in coarse-to-fine rounds of shrinking search
+  radius from the predicted pose;
+- hypotheses: when the prediction's confidence is not good, the previous pose and the
+  supplied prior are tried too and the best confidence wins (a small deterministic
+  particle set in place of BLORT's 150 random particles, for speed);
+- confidence: the fraction of visible model edge samples with an image edge within 1.5 px of
+  the fitted projection (BLORT's thresholds read similarly: 0.5 good, 0.3 fair, 0.12 lost);
+- loss: below `lost_confidence` for `lost_frames` frames the track is lost; every lost frame
+  tries a re-detection with the resting-pose search (object_tracker.initialization) around the
+  last known position, then anywhere on the table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from object_tracker.edges import fit_pose, prepare_image, project_samples, search_edges
+from object_tracker.model import Camera, EdgeModel, body_symmetries
+from pushcell_common.rigid_body import Array, se3_exp, se3_log, transform_inverse
+from pushcell_common.shapes import ObjectShape
+
+PriorFunction = Callable[[Array, float], Array]
+
+
+@dataclass
+class TrackResult:
+    """Outcome of one frame."""
+
+    pose: Array | None  # body in world (4x4), None while lost
+    confidence: float
+    lost: bool
+    redetected: bool = False
+
+
+@dataclass
+class TrackerSettings:
+    """Hyper-parameters of the edge tracker (search radii relative to the image width)."""
+
+    radii: tuple[float, ...] = (0.035, 0.015, 0.007)
+    iterations: int = 6
+    gradient_threshold: float = 6.0
+    inlier_px: float = 1.5
+    good_confidence: float = 0.75
+    lost_confidence: float = 0.5
+    lost_frames: int = 1
+    velocity_boosts: tuple[float, ...] = (1.7, 2.5)
+    sample_spacing: float = 0.004
+    velocity_damping: float = 0.9
+
+
+class EdgeTracker:
+    """Moving-edges tracker of one ObjectShape seen by a calibrated camera fixed in the world."""
+
+    def __init__(
+        self,
+        shape: ObjectShape,
+        camera: Camera,
+        world_from_camera: Array,
+        settings: TrackerSettings | None = None,
+        prior: PriorFunction | None = None,
+    ) -> None:
+        self.shape = shape
+        self.camera = camera
+        self.world_from_camera = np.asarray(world_from_camera, dtype=float)
+        self.camera_from_world = transform_inverse(self.world_from_camera)
+        self.settings = settings or TrackerSettings()
+        self.model = EdgeModel(shape, spacing=self.settings.sample_spacing)
+        self.symmetries = body_symmetries(shape)
+        self.prior = prior
+        self.pose: Array | None = None  # body in world
+        self._previous: Array | None = None
+        self._low_frames = 0
+        self.lost = True
+        self.confidence = 0.0
+        self._initializer = None
+
+    # State.
+
+    def set_pose(self, world_from_body: Array) -> None:
+        """Start tracking from a known pose (no velocity)."""
+        self.pose = np.asarray(world_from_body, dtype=float).copy()
+        self._previous = None
+        self._low_frames = 0
+        self.lost = False
+
+    def reset(self) -> None:
+        self.pose = None
+        self._previous = None
+        self.lost = True
+        self.confidence = 0.0
+
+    def initializer(self):
+        if self._initializer is None:
+            from object_tracker.initialization import RestingPoseSearch
+
+            self._initializer = RestingPoseSearch(self.shape, self.camera, self.world_from_camera, tracker=self)
+        return self._initializer
+
+    def initialize(self, rgb: np.ndarray, pose: Array | None = None) -> TrackResult:
+        """Initialise on a frame: refine a given pose, or search the resting poses on the table."""
+        image = prepare_image(rgb)
+        if pose is not None:
+            refined, conf = self.refine(image, np.asarray(pose, float), radii=(0.05, *self.settings.radii))
+        else:
+            found = self.initializer().search(image, rgb)
+            if found is None:
+                self.reset()
+                return TrackResult(None, 0.0, True)
+            refined, conf = found
+        self.set_pose(refined)
+        self.confidence = conf
+        self.lost = conf < self.settings.lost_confidence
+        return TrackResult(None if self.lost else refined.copy(), conf, self.lost)
+
+    # Per frame.
+
+    def predict(self, dt: float = 1.0) -> Array | None:
+        """Constant-velocity prediction of the next pose (world), or the supplied prior."""
+        if self.pose is None:
+            return None
+        if self.prior is not None:
+            return self.prior(self.pose, dt)
+        if self._previous is None:
+            return self.pose.copy()
+        twist = se3_log(self.pose @ transform_inverse(self._previous))
+        return se3_exp(self.settings.velocity_damping * twist) @ self.pose
+
+    def update(self, rgb: np.ndarray, prior_pose: Array | None = None) -> TrackResult:
+        """Track one frame. prior_pose: a predicted pose (world) to try, e.g. from the predictor."""
+        image = prepare_image(rgb)
+        if self.pose is None or self.lost:
+            return self._redetect(image, rgb)
+        hypotheses = []
+        if prior_pose is not None:
+            hypotheses.append(np.asarray(prior_pose, float))
+        hypotheses.append(self.predict())
+        hypotheses.append(self.pose)
+        if self._previous is not None and self.prior is None:
+            # Faster motion than last frame (a topple accelerates): extrapolate further.
+            twist = se3_log(self.pose @ transform_inverse(self._previous))
+            hypotheses += [se3_exp(b * twist) @ self.pose for b in self.settings.velocity_boosts]
+        best_pose, best_conf = None, -1.0
+        for k, hyp in enumerate(hypotheses):
+            pose, conf = self.refine(image, hyp)
+            if conf > best_conf:
+                best_pose, best_conf = pose, conf
+            if best_conf >= self.settings.good_confidence and k >= (1 if prior_pose is not None else 0):
+                break
+        self.confidence = best_conf
+        if best_conf < self.settings.lost_confidence:
+            self._low_frames += 1
+            if self._low_frames >= self.settings.lost_frames:
+                self.lost = True
+                self._previous = None
+                result = self._redetect(image, rgb)
+                return result
+            # Keep the prediction, do not accept a poor fit as the new pose.
+            return TrackResult(self.pose.copy(), best_conf, False)
+        self._low_frames = 0
+        self._previous, self.pose = self.pose, best_pose
+        return TrackResult(best_pose.copy(), best_conf, False)
+
+    def _redetect(self, image: np.ndarray, rgb: np.ndarray) -> TrackResult:
+        near = None if self.pose is None else self.pose[:3, 3]
+        found = self.initializer().search(image, rgb, near=near)
+        if found is None:
+            self.confidence = 0.0
+            return TrackResult(None, 0.0, True)
+        pose, conf = found
+        self.confidence = conf
+        if conf < self.settings.good_confidence:
+            return TrackResult(None, conf, True)
+        if self.pose is not None:
+            # Of the views that look alike (body symmetries), continue with the one nearest the
+            # last tracked pose.
+            pose = min((pose @ s for s in self.symmetries), key=lambda p: _rotation_distance(p, self.pose))
+            pose, conf = self.refine(image, pose)
+            if conf < self.settings.good_confidence:
+                return TrackResult(None, conf, True)
+        self.set_pose(pose)
+        return TrackResult(pose.copy(), conf, False, redetected=True)
+
+    # Edge fitting.
+
+    def refine(self, image: np.ndarray, world_from_body: Array, radii: tuple[float, ...] | None = None):
+        """Coarse-to-fine moving-edges refinement of a world pose; returns (pose, confidence)."""
+        s = self.settings
+        pose_c = self.camera_from_world @ world_from_body
+        for r in radii or s.radii:
+            radius = max(2, round(r * self.camera.width))
+            proj = project_samples(self.model, self.camera, pose_c)
+            if len(proj.index) < 8:
+                return world_from_body, 0.0
+            offsets, valid, _ = search_edges(image, proj.pixels, proj.normals, radius, s.gradient_threshold)
+            if valid.sum() < 8:
+                return world_from_body, 0.0
+            targets = proj.pixels[valid] + offsets[valid, None] * proj.normals[valid]
+            pose_c, _, _ = fit_pose(
+                self.camera,
+                pose_c,
+                self.model.points[proj.index[valid]],
+                targets,
+                proj.normals[valid],
+                iterations=s.iterations,
+            )
+        conf = self.score(image, pose_c)
+        return self.world_from_camera @ pose_c, conf
+
+    def score(self, image: np.ndarray, camera_from_body: Array) -> float:
+        """Fraction of visible edge samples with an image edge within inlier_px of the projection."""
+        proj = project_samples(self.model, self.camera, camera_from_body)
+        total = len(self.model.visible(camera_from_body))
+        if total == 0:
+            return 0.0
+        radius = max(2, int(np.ceil(self.settings.inlier_px)) + 1)
+        offsets, valid, _ = search_edges(image, proj.pixels, proj.normals, radius, self.settings.gradient_threshold)
+        inliers = valid & (np.abs(offsets) <= self.settings.inlier_px)
+        return float(inliers.sum()) / float(total)
+
+
+def _rotation_distance(a: Array, b: Array) -> float:
+    c = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
