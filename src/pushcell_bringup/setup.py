@@ -21,7 +21,11 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [],
-        "pushcell.commands": ["demo = pushcell_bringup.demo:register"],
+        "pushcell.commands": [
+            "demo = pushcell_bringup.demo:register",
+            "record = pushcell_bringup.recording:register_record",
+            "replay = pushcell_bringup.recording:register_replay",
+        ],
         "pushcell.benchmarks": [],
     },
 )

@@ -4,11 +4,11 @@ import sys
 import time
 
 import rclpy
-from pushcell_common.ros_env import ensure_localhost_discovery
 from rclpy.node import Node
 
 from push_interfaces.msg import ObjectShape
 from push_interfaces.srv import SpawnObject
+from pushcell_common.ros_env import ensure_localhost_discovery
 
 
 def main() -> int:

@@ -3,10 +3,10 @@
 import sys
 
 import rclpy
-from pushcell_common.ros_env import ensure_localhost_discovery
 from rclpy.node import Node
 
 from push_interfaces.srv import SpawnObject
+from pushcell_common.ros_env import ensure_localhost_discovery
 
 
 class ShapeEchoServer(Node):
