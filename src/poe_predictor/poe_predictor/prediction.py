@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
 
@@ -38,3 +39,48 @@ class PushPredictor(Protocol):
 
     @classmethod
     def from_state(cls, arrays: dict[str, np.ndarray], meta: dict) -> PushPredictor: ...
+
+
+class PredictionInputError(ValueError):
+    """A prediction request that cannot be served; the message names the problem."""
+
+
+def validate_push_request(
+    shape: ObjectShape, initial_object_pose: np.ndarray, finger_stamps_ns: np.ndarray, finger_poses: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Check a request (finite values, unit quaternions, non-empty strictly increasing stamps,
+    matching lengths); returns (initial pose (7,), stamps (T,), finger poses (T,7)) with the
+    quaternions normalised. Raises PredictionInputError naming the problem."""
+    from pushcell_common.rigid_body import is_unit_quaternion
+
+    if not isinstance(shape, ObjectShape):
+        raise PredictionInputError(f"shape: expected an ObjectShape, got {type(shape).__name__}")
+    pose = np.asarray(initial_object_pose, dtype=float).reshape(-1)
+    if pose.shape != (7,):
+        raise PredictionInputError(f"initial_object_pose: expected 7 values, got {pose.size}")
+    if not np.all(np.isfinite(pose)):
+        raise PredictionInputError("initial_object_pose: not finite (NaN or inf)")
+    if not is_unit_quaternion(pose[3:]):
+        raise PredictionInputError(
+            f"initial_object_pose: quaternion of norm {np.linalg.norm(pose[3:]):.6g} is not unit"
+        )
+    fingers = np.asarray(finger_poses, dtype=float)
+    stamps = np.asarray(finger_stamps_ns).reshape(-1)
+    if fingers.size == 0 or len(stamps) == 0:
+        raise PredictionInputError("finger_trajectory: empty")
+    if fingers.ndim != 2 or fingers.shape[1] != 7:
+        raise PredictionInputError(f"finger_trajectory: expected (T, 7) poses, got shape {fingers.shape}")
+    if len(stamps) != len(fingers):
+        raise PredictionInputError(f"finger_trajectory: {len(stamps)} stamps for {len(fingers)} poses")
+    if not np.all(np.isfinite(fingers)):
+        raise PredictionInputError("finger_trajectory: pose values not finite (NaN or inf)")
+    bad = np.flatnonzero(np.abs(np.linalg.norm(fingers[:, 3:], axis=1) - 1.0) > 1e-3)
+    if len(bad):
+        raise PredictionInputError(f"finger_trajectory: quaternion {int(bad[0])} is not unit")
+    if len(stamps) > 1 and not np.all(np.diff(stamps.astype(np.int64)) > 0):
+        raise PredictionInputError("finger_trajectory: stamps are not strictly increasing")
+    pose = pose.copy()
+    pose[3:] /= np.linalg.norm(pose[3:])
+    fingers = fingers.copy()
+    fingers[:, 3:] /= np.linalg.norm(fingers[:, 3:], axis=1, keepdims=True)
+    return pose, stamps.astype(np.int64), fingers

@@ -20,10 +20,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pushcell_common.shapes import ObjectShape
-from pushcell_common.trial_bag import Trial
 
 from pushcell_common import rigid_body as rb
+from pushcell_common.shapes import ObjectShape
+from pushcell_common.trial_bag import Trial
 
 Array = np.ndarray
 

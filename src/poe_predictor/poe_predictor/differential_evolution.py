@@ -1,0 +1,84 @@
+"""Differential evolution (thesis Appendix C.1, Storn and Price 1997), vectorised over the population.
+
+Each generation builds, for every population member p, a trial vector
+x_trial = x_r1 + c (x_r2 - x_r3) with p, r1, r2, r3 mutually different (Eq. C.5), an exponential
+crossover with the member (Eq. C.6: a random start j and a run of k components with
+Pr(k > s) = r^s), and keeps whichever of member and crossover vector has the smaller objective.
+All P candidates of a generation are scored in one call of the objective, which must accept a
+(P, n) array and return (P,) values. Trial vectors are clipped to the bounds (Eq. C.2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+Array = np.ndarray
+
+
+@dataclass
+class DEResult:
+    x: Array  # best vector (n,)
+    fun: float  # its objective value
+    population: Array  # final population (P, n)
+    fitness: Array  # (P,)
+    evaluations: int
+
+
+def differential_evolution(
+    objective: Callable[[Array], Array],
+    lower: Array,
+    upper: Array,
+    rng: np.random.Generator,
+    *,
+    population_size: int = 32,
+    generations: int = 20,
+    factor: float = 0.5,
+    crossover: float = 0.9,
+    initial_population: Array | None = None,
+    initial_fitness: Array | None = None,
+) -> DEResult:
+    """Minimise objective over the box [lower, upper] (Appendix C.1).
+
+    initial_population (P0, n) seeds the first generation (clipped; filled up with uniform
+    samples to population_size, Appendix C.1 default); initial_fitness, if given, are its
+    objective values.
+    """
+    lower = np.asarray(lower, float)
+    upper = np.asarray(upper, float)
+    n = len(lower)
+    size = max(int(population_size), 4)
+    if initial_population is not None and len(initial_population):
+        pop = np.clip(np.asarray(initial_population, float)[:size], lower, upper)
+    else:
+        pop = np.zeros((0, n))
+    if len(pop) < size:
+        pop = np.vstack([pop, rng.uniform(lower, upper, (size - len(pop), n))])
+    if initial_fitness is not None and len(initial_fitness) == len(pop):
+        fit = np.asarray(initial_fitness, float)
+    else:
+        fit = np.asarray(objective(pop), float)
+    evaluations = len(pop)
+    p = len(pop)
+    columns = np.arange(n)
+    for _ in range(int(generations)):
+        # r1, r2, r3 mutually different and different from p (Eq. C.5).
+        keys = rng.random((p, p))
+        keys[np.arange(p), np.arange(p)] = 2.0
+        r = np.argpartition(keys, 3, axis=1)[:, :3]
+        trial = pop[r[:, 0]] + factor * (pop[r[:, 1]] - pop[r[:, 2]])
+        # Exponential crossover (Eq. C.6).
+        start = rng.integers(0, n, p)
+        runs = np.cumprod(rng.random((p, n - 1)) < crossover, axis=1).sum(axis=1) if n > 1 else np.zeros(p, int)
+        length = 1 + runs
+        mask = ((columns[None, :] - start[:, None]) % n) < length[:, None]
+        cross = np.clip(np.where(mask, trial, pop), lower, upper)
+        f_cross = np.asarray(objective(cross), float)
+        evaluations += p
+        better = f_cross < fit
+        pop[better] = cross[better]
+        fit[better] = f_cross[better]
+    best = int(np.argmin(fit))
+    return DEResult(pop[best].copy(), float(fit[best]), pop, fit, evaluations)

@@ -1,0 +1,262 @@
+"""Experts: conditional densities over the object's motion (thesis Sec. 5.3).
+
+Every expert holds a ConditionalKDE of its joint distribution (Eqs. 5.15-5.17) and, for a step
+context (object pose B_t, finger poses A_t, A_t+1, shape), conditions it on its inputs Y and
+evaluates the density of the object's motion expressed in its own frame:
+
+- GlobalExpert (Eq. 5.6): p(T^{B_t,B_t+1} | T^{A_t,A_t+1}, T^{A_t,B_t}, T^{B_t,O});
+- GlobalContactExpert (Eq. 5.13): T^{A_t,B_t} replaced by the finger's local frame T^{A^l_t,B_t};
+- GlobalParamExpert (Eq. 5.14): with a parameter vector X of the object (its shape dimensions
+  and mass);
+- LocalExpert (Eq. 5.7): p(T^{B^l_t,B^l_t+1} | T^{A^l_t,A^l_t+1}, T^{A^l_t,B^l_t}) at the closest
+  surface patches (Fig. 5.8, Eqs. 5.8-5.9);
+- ShapeExpert (Eq. 5.11): p(T^{B^s_t,B^s_t+1} | T^{E^s_t,B^s_t}) for object parts and their
+  ground patches; identical parts (same PartFrame.kind) share one joint distribution and
+  contribute one factor each to the product (Eq. 5.12).
+
+Motions are twists (exponential coordinates, Appendix A) of body-frame transforms. A
+candidate object motion xi (the body twist of T^{B_t,B_t+1}) maps to an expert's frame X by the
+fixed linear map Ad_{(T^{B,X})^-1} (Eq. 5.8b), so each prepared expert term is a Gaussian
+mixture over M xi, with neighbours found once per step (Eqs. 5.21-5.23).
+
+Inputs Y (deviations from the literal 6-number transforms, for a sphere-tipped finger on a
+homogeneous ground; the information is the same, minus what cannot matter):
+- T^{A_t,B_t} -> the finger sphere centre in B_t (the sphere's orientation is irrelevant);
+- T^{A_t,A_t+1} -> the finger's translation expressed in B_t (it does not rotate its tip);
+- T^{B_t,O} -> the world up direction in B_t and the height of B's origin (the ground is the
+  same under any x, y and yaw).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from poe_predictor import representation as rep
+from poe_predictor.kde import ConditionalKDE, WeightedSamples
+from pushcell_common import rigid_body as rb
+from pushcell_common.shapes import ObjectShape
+
+Array = np.ndarray
+
+
+def shape_parameters(shape: ObjectShape) -> Array:
+    """The parameter vector X of Eq. 5.14: the shape's dimensions and its mass."""
+    return np.array([*shape.dimensions, shape.mass], dtype=float)
+
+
+@dataclass
+class StepContext:
+    """What the experts condition on at step t: shape, T^{I,B_t}, T^{I,A_t}, T^{I,A_t+1}."""
+
+    shape: ObjectShape
+    object_pose: Array
+    finger_pose: Array
+    next_finger_pose: Array
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def local(self) -> rep.LocalFrames:
+        if "local" not in self._cache:
+            self._cache["local"] = rep.local_frames(
+                self.shape, self.finger_pose, self.next_finger_pose, self.object_pose
+            )
+        return self._cache["local"]
+
+
+@dataclass
+class ExpertTerm:
+    """One factor of the product: a conditional density over motions in a frame X of the object,
+    and the linear map from the object's body twist to that frame's twist (Eq. 5.8b)."""
+
+    motion_map: Array  # (6, 6)
+    conditional: WeightedSamples
+
+
+def as_twists(candidates: Array) -> Array:
+    c = np.asarray(candidates, float)
+    if c.shape[-2:] == (4, 4):
+        return rep.transform_to_twist(c)
+    if c.shape[-1] != 6:
+        raise ValueError(f"candidates: expected (N,6) twists or (N,4,4) body motions, got {c.shape}")
+    return c
+
+
+class Expert:
+    """Base class: features(), fit_samples(), prepare(context), log_density(candidates, context)."""
+
+    name = "expert"
+
+    def __init__(self, kde: ConditionalKDE | None = None) -> None:
+        self.kde = kde if kde is not None else ConditionalKDE()
+
+    # Geometry (vectorised over steps).
+
+    def features(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> tuple[Array, Array]:
+        """(y (N, F, K), maps (N, F, 6, 6)) for N steps and the F frames of this expert."""
+        raise NotImplementedError
+
+    def training_samples(
+        self, shape: ObjectShape, b: Array, a: Array, a1: Array, body_twists: Array
+    ) -> tuple[Array, Array]:
+        """Joint samples (Y, Z) from observed steps with object body twists (N, 6)."""
+        y, maps = self.features(shape, b, a, a1)
+        z = np.einsum("nfij,nj->nfi", maps, body_twists)
+        return y.reshape(-1, y.shape[-1]), z.reshape(-1, 6)
+
+    def fit_samples(self, y: Array, z: Array) -> Expert:
+        self.kde.fit(y, z)
+        return self
+
+    # Prediction.
+
+    def prepare(self, context: StepContext) -> list[ExpertTerm]:
+        """The expert's factors for one step: neighbours found once (Eqs. 5.21-5.23)."""
+        b = context.object_pose[None]
+        y, maps = self.features(context.shape, b, context.finger_pose[None], context.next_finger_pose[None])
+        return [ExpertTerm(maps[0, f], self.kde.condition(y[0, f])) for f in range(y.shape[1])]
+
+    def log_density(self, candidates: Array, context: StepContext) -> Array:
+        """Sum of log conditional densities of candidate object body motions ((N,4,4) or (N,6))."""
+        xi = as_twists(candidates)
+        total = np.zeros(len(xi))
+        for term in self.prepare(context):
+            total += term.conditional.log_density(xi @ term.motion_map.T)
+        return total
+
+    # State.
+
+    def get_state(self, prefix: str) -> dict[str, Array]:
+        return self.kde.get_state(prefix)
+
+    def set_state(self, arrays: dict[str, Array], prefix: str) -> Expert:
+        self.kde.set_state(arrays, prefix)
+        return self
+
+
+def _global_inputs(shape: ObjectShape, b: Array, a: Array, a1: Array) -> tuple[Array, Array, Array, Array]:
+    rot_t = np.swapaxes(b[:, :3, :3], -1, -2)
+    finger = (rot_t @ (a[:, :3, 3] - b[:, :3, 3])[..., None])[..., 0]
+    motion = (rot_t @ (a1[:, :3, 3] - a[:, :3, 3])[..., None])[..., 0]
+    up = rot_t[:, :, 2]
+    height = b[:, 2:3, 3]
+    return finger, motion, up, height
+
+
+def _identity_maps(n: int) -> Array:
+    return np.broadcast_to(np.eye(6), (n, 1, 6, 6))
+
+
+class GlobalExpert(Expert):
+    """Eq. 5.6: Y = (finger centre in B, finger translation in B, up in B, height of B) (10-D)."""
+
+    name = "global"
+
+    def features(self, shape, b, a, a1):
+        finger, motion, up, height = _global_inputs(shape, b, a, a1)
+        y = np.concatenate([finger, motion, up, height], axis=-1)[:, None]
+        return y, _identity_maps(len(b))
+
+
+class GlobalContactExpert(Expert):
+    """Eq. 5.13: the finger-object relation replaced by the finger's local frame T^{A^l,B}:
+    Y = (A^l origin in B, contact normal in B, finger translation in B, up in B, height) (13-D)."""
+
+    name = "global_contact"
+
+    def features(self, shape, b, a, a1):
+        _, motion, up, height = _global_inputs(shape, b, a, a1)
+        lf = rep.local_frames(shape, a, a1, b)
+        origin = lf.a_l_in_b[:, :3, 3]
+        normal = -lf.a_l_in_b[:, :3, 2]
+        y = np.concatenate([origin, normal, motion, up, height], axis=-1)[:, None]
+        return y, _identity_maps(len(b))
+
+
+class GlobalParamExpert(Expert):
+    """Eq. 5.14: the global expert's inputs and the object's parameter vector X (dimensions, mass)."""
+
+    name = "global_param"
+
+    def features(self, shape, b, a, a1):
+        finger, motion, up, height = _global_inputs(shape, b, a, a1)
+        params = np.broadcast_to(shape_parameters(shape), (len(b), len(shape.dimensions) + 1))
+        y = np.concatenate([finger, motion, up, height, params], axis=-1)[:, None]
+        return y, _identity_maps(len(b))
+
+
+class LocalExpert(Expert):
+    """Eq. 5.7: Y = (gap of T^{A^l,B^l} (Eq. 5.9), finger translation in A^l (Eq. 5.8a)) (4-D);
+    Z = twist of the object patch B^l (Eq. 5.8b)."""
+
+    name = "local"
+
+    def features(self, shape, b, a, a1):
+        lf = rep.local_frames(shape, a, a1, b)
+        rot_al_t = np.swapaxes(lf.a_l[:, :3, :3], -1, -2)
+        motion = (rot_al_t @ (a1[:, :3, 3] - a[:, :3, 3])[..., None])[..., 0]
+        y = np.concatenate([lf.gap[:, None], motion], axis=-1)[:, None]
+        maps = rep.motion_map(lf.b_l_in_b)[:, None]
+        return y, maps
+
+
+class ShapeExpert(Expert):
+    """Eq. 5.11 for all part frames of one kind (shared joint distribution, one factor each):
+    Y = (height of B^s above its ground patch E^s, up in B^s) of T^{E^s,B^s} (4-D)."""
+
+    name = "shape"
+
+    def __init__(self, part_kind: str, kde: ConditionalKDE | None = None) -> None:
+        super().__init__(kde)
+        self.part_kind = part_kind
+        self.name = f"shape_{part_kind}"
+
+    def frames(self, shape: ObjectShape) -> Array:
+        poses = [p.pose_in_body for p in rep.part_frames(shape) if p.kind == self.part_kind]
+        return np.stack(poses) if poses else np.zeros((0, 4, 4))
+
+    def features(self, shape, b, a, a1):
+        frames = self.frames(shape)
+        world = b[:, None] @ frames[None]
+        y = rep.ground_relation_features(world)
+        maps = np.broadcast_to(rep.motion_map(frames), (len(b), len(frames), 6, 6))
+        return y, maps
+
+
+def make_experts(method: str, shape_kind: str, kde_params: dict | None = None) -> list[Expert]:
+    """The experts of a PoE method: poe, poe_local, global, global_contact, global_param, poe_param."""
+    kde_params = kde_params or {}
+
+    def kde(**overrides) -> ConditionalKDE:
+        return ConditionalKDE(**{**kde_params, **overrides})
+
+    global_cls = {
+        "poe": GlobalExpert,
+        "poe_local": GlobalExpert,
+        "global": GlobalExpert,
+        "global_contact": GlobalContactExpert,
+        "global_param": GlobalParamExpert,
+        "poe_param": GlobalParamExpert,
+    }
+    if method not in global_cls:
+        raise ValueError(f"method: unknown PoE method {method!r} (expected one of {sorted(global_cls)})")
+    experts: list[Expert] = [global_cls[method](kde())]
+    if method in ("poe", "poe_local", "poe_param"):
+        experts.append(LocalExpert(kde()))
+    if method in ("poe", "poe_param"):
+        kinds = sorted({p.kind for p in rep.part_frames(_example_shape(shape_kind))})
+        experts += [ShapeExpert(kind, kde()) for kind in kinds]
+    return experts
+
+
+def _example_shape(kind: str) -> ObjectShape:
+    if kind == "polyflap":
+        return ObjectShape.standard_polyflap()
+    if kind == "box":
+        return ObjectShape("box", (0.1, 0.1, 0.1), 0.1)
+    raise ValueError(f"shape kind: unknown kind {kind!r}")
+
+
+def body_twists_of(object_poses: Array) -> Array:
+    """Body twists (T-1, 6) of T^{B_t,B_t+1} of an object trajectory (T,4,4)."""
+    return rep.transform_to_twist(rb.transform_inverse(object_poses[:-1]) @ object_poses[1:])

@@ -1,0 +1,187 @@
+"""Kernel density estimation with diagonal bandwidths and conditional densities (thesis Sec. 5.3.4).
+
+- p(X) = 1/N sum_i prod_j K_{h_j}(X^j - X_i^j), Gaussian kernels (Eqs. 5.18-5.20), bandwidths
+  H from the multivariate rule of thumb (Scott and Sain 2004) times one scale hyper-parameter.
+- Conditional p(Z|Y) for X = (Y, Z): the samples whose Y_i lie within the squared Mahalanobis
+  distance d_max of Y (Eq. 5.21, covariance C_Y = diag(h_Y^2), Eq. 5.22) weighted by
+  exp(-d_i/2) (Eq. 5.23), then a weighted Gaussian mixture over Z (Eq. 5.24).
+- The neighbours are found with a k-d tree over the bandwidth-scaled Y (scipy cKDTree), so an
+  evaluation never scans all samples.
+- Sampling: a sample chosen by importance sampling with the weights w_i, plus Gaussian noise of
+  covariance C_Z.
+
+Deviations (for speed and robustness, documented here):
+- the neighbour set is truncated to the max_neighbours nearest within d_max;
+- when fewer than min_neighbours lie within d_max, the min_neighbours nearest are used anyway
+  (weights exp(-(d_i - d_min)/2)), and the conditional is flagged `extrapolated`;
+- Eq. 5.24 is given with its normalising constant (2 pi)^{-L/2} |C_Z|^{-1/2}, so that p(Z|Y) is a
+  density in Z (it integrates to 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+Array = np.ndarray
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def rule_of_thumb_bandwidths(samples: Array, scale: float = 1.0, min_bandwidth: Array | float = 1e-6) -> Array:
+    """Diagonal bandwidths h_j = scale * sigma_j * N^(-1/(D+4)), Scott's multivariate rule of thumb.
+
+    sigma_j is the sample standard deviation of dimension j; a dimension without spread gets
+    min_bandwidth (scalar or (D,)).
+    """
+    x = np.asarray(samples, dtype=float)
+    if x.ndim != 2 or len(x) == 0:
+        raise ValueError(f"samples: expected a non-empty (N, D) array, got shape {x.shape}")
+    n, d = x.shape
+    sigma = x.std(axis=0)
+    h = float(scale) * sigma * n ** (-1.0 / (d + 4))
+    return np.maximum(h, np.broadcast_to(np.asarray(min_bandwidth, float), (d,)))
+
+
+def kde_log_density(samples: Array, bandwidths: Array, points: Array) -> Array:
+    """log p(X) of Eq. 5.19 at points (Q, D) for samples (N, D) (brute force; for tests and small sets)."""
+    x = np.asarray(samples, float)
+    h = np.asarray(bandwidths, float)
+    q = np.atleast_2d(np.asarray(points, float))
+    d2 = (((q[:, None, :] - x[None, :, :]) / h) ** 2).sum(-1)
+    log_norm = -0.5 * x.shape[1] * LOG_2PI - np.log(h).sum() - np.log(len(x))
+    m = (-0.5 * d2).max(axis=1, keepdims=True)
+    return (m[:, 0] + np.log(np.exp(-0.5 * d2 - m).sum(axis=1))) + log_norm
+
+
+@dataclass
+class WeightedSamples:
+    """A conditional distribution {(Z_i, w_i)} with kernel bandwidths h_Z (Eq. 5.24)."""
+
+    z: Array  # (M, L)
+    weights: Array  # (M,) normalised
+    bandwidths: Array  # (L,)
+    extrapolated: bool = False
+
+    @property
+    def log_weights(self) -> Array:
+        with np.errstate(divide="ignore"):
+            return np.log(self.weights)
+
+    @property
+    def log_norm(self) -> float:
+        """log of the Gaussian kernel normalisation (2 pi)^{-L/2} |C_Z|^{-1/2}."""
+        return -0.5 * len(self.bandwidths) * LOG_2PI - float(np.log(self.bandwidths).sum())
+
+    def log_density(self, z: Array) -> Array:
+        """log p(Z|Y) (Eq. 5.24, normalised) at points z (N, L)."""
+        q = np.atleast_2d(np.asarray(z, float))
+        d2 = (((q[:, None, :] - self.z[None, :, :]) / self.bandwidths) ** 2).sum(-1)
+        a = -0.5 * d2 + self.log_weights
+        m = a.max(axis=1, keepdims=True)
+        return m[:, 0] + np.log(np.exp(a - m).sum(axis=1)) + self.log_norm
+
+    def sample(self, count: int, rng: np.random.Generator) -> Array:
+        """Importance sampling of Z_i by w_i, then a Gaussian of covariance C_Z around it (Sec. 5.3.4)."""
+        idx = rng.choice(len(self.weights), size=count, p=self.weights)
+        return self.z[idx] + rng.standard_normal((count, self.z.shape[1])) * self.bandwidths
+
+    def mean(self) -> Array:
+        return self.weights @ self.z
+
+
+class ConditionalKDE:
+    """Joint KDE over X = (Y, Z) with conditional densities p(Z|Y) (Eqs. 5.18-5.24).
+
+    Hyper-parameters: bandwidth_scale (the one scale of Sec. 5.4.1.2), d_max (squared
+    Mahalanobis radius), max_neighbours, min_neighbours; min_bandwidth_y/z floor the
+    rule-of-thumb bandwidths of dimensions without spread.
+    """
+
+    def __init__(
+        self,
+        bandwidth_scale: float = 1.0,
+        d_max: float = 9.0,
+        max_neighbours: int = 128,
+        min_neighbours: int = 4,
+        min_bandwidth_y: Array | float = 1e-4,
+        min_bandwidth_z: Array | float = 1e-4,
+    ) -> None:
+        self.bandwidth_scale = bandwidth_scale
+        self.d_max = d_max
+        self.max_neighbours = max_neighbours
+        self.min_neighbours = min_neighbours
+        self.min_bandwidth_y = min_bandwidth_y
+        self.min_bandwidth_z = min_bandwidth_z
+
+    def fit(self, y: Array, z: Array, bandwidths: Array | None = None) -> ConditionalKDE:
+        """Store the samples (N, K) and (N, L); bandwidths (K+L,) given or from the rule of thumb."""
+        y = np.asarray(y, float)
+        z = np.asarray(z, float)
+        if y.ndim != 2 or z.ndim != 2 or len(y) != len(z) or len(y) == 0:
+            raise ValueError(f"y, z: expected non-empty (N,K) and (N,L) arrays, got {y.shape} and {z.shape}")
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(z))):
+            raise ValueError("y, z: samples must be finite")
+        k = y.shape[1]
+        if bandwidths is None:
+            floor = np.concatenate(
+                [
+                    np.broadcast_to(np.asarray(self.min_bandwidth_y, float), (k,)),
+                    np.broadcast_to(np.asarray(self.min_bandwidth_z, float), (z.shape[1],)),
+                ]
+            )
+            bandwidths = rule_of_thumb_bandwidths(np.hstack([y, z]), self.bandwidth_scale, floor)
+        bandwidths = np.asarray(bandwidths, float)
+        self.y_ = y
+        self.z_ = z
+        self.h_y_ = bandwidths[:k]
+        self.h_z_ = bandwidths[k:]
+        self._build_index()
+        return self
+
+    def _build_index(self) -> None:
+        self.tree_ = cKDTree(self.y_ / self.h_y_, balanced_tree=False, compact_nodes=False)
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.y_)
+
+    def condition(self, y: Array) -> WeightedSamples:
+        """The weighted samples {(Z_i, w_i)} representing p(Z|Y=y) (Eqs. 5.21-5.23)."""
+        q = np.asarray(y, float) / self.h_y_
+        k = min(self.max_neighbours, self.n_samples)
+        dist, idx = self.tree_.query(q, k=k, distance_upper_bound=float(np.sqrt(self.d_max)))
+        dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+        inside = np.isfinite(dist)
+        extrapolated = int(inside.sum()) < min(self.min_neighbours, self.n_samples)
+        if extrapolated:
+            dist, idx = self.tree_.query(q, k=min(self.min_neighbours, self.n_samples))
+            dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+        else:
+            dist, idx = dist[inside], idx[inside]
+        d = dist**2  # Eq. 5.21 (squared Mahalanobis distance)
+        w = np.exp(-0.5 * (d - d.min()))  # Eq. 5.23, shifted for numerical range
+        return WeightedSamples(self.z_[idx], w / w.sum(), self.h_z_, extrapolated)
+
+    # State for model files.
+
+    def get_state(self, prefix: str) -> dict[str, Array]:
+        return {f"{prefix}y": self.y_, f"{prefix}z": self.z_, f"{prefix}h": np.concatenate([self.h_y_, self.h_z_])}
+
+    def set_state(self, arrays: dict[str, Array], prefix: str) -> ConditionalKDE:
+        self.y_ = np.asarray(arrays[f"{prefix}y"], float)
+        self.z_ = np.asarray(arrays[f"{prefix}z"], float)
+        h = np.asarray(arrays[f"{prefix}h"], float)
+        self.h_y_, self.h_z_ = h[: self.y_.shape[1]], h[self.y_.shape[1] :]
+        self._build_index()
+        return self
+
+    def get_params(self) -> dict:
+        return {
+            "bandwidth_scale": self.bandwidth_scale,
+            "d_max": self.d_max,
+            "max_neighbours": self.max_neighbours,
+            "min_neighbours": self.min_neighbours,
+        }

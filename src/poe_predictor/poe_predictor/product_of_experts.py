@@ -1,0 +1,453 @@
+"""Prediction by maximising a product of experts (thesis Eqs. 5.10, 5.12), step after step, open loop.
+
+At each step t of the contact phase the experts are conditioned once (their neighbour sets are
+cached in a ProductDensity), then the object's motion xi (the body twist of T^{B_t,B_t+1},
+equivalent to T_in^{B_t,B_t+1} by Eq. 5.2) maximising the product is searched by differential
+evolution (Appendix C.1) over one vectorised batch of candidates per generation, seeded with
+samples drawn from the experts (Sec. 5.3.4), and the best members are refined by mean-shift
+steps (the thesis' footnote to Sec. 5.3.4 names mean shift as the optimal choice). Before the
+finger touches the object (Sec. 5.2.1, from the geometry of the finger and the ObjectShape) the
+object stays where it is.
+
+Predictor classes (CLI names): PoEPredictor "poe" (global + local + shape experts),
+PoELocalPredictor "poe_local", GlobalPredictor "global", GlobalContactPredictor
+"global_contact", GlobalParamPredictor "global_param", PoEParamPredictor "poe_param".
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from poe_predictor import representation as rep
+from poe_predictor.differential_evolution import differential_evolution
+from poe_predictor.experts import Expert, ExpertTerm, ShapeExpert, StepContext, body_twists_of, make_experts
+from poe_predictor.kde import ConditionalKDE
+from poe_predictor.prediction import Prediction, PredictionInputError, validate_push_request
+from pushcell_common import rigid_body as rb
+from pushcell_common.shapes import ObjectShape
+from pushcell_common.trial_bag import Trial
+
+Array = np.ndarray
+
+
+class ProductDensity:
+    """log of the product of expert terms (Eq. 5.12) over candidate body twists xi (P, 6).
+
+    Term k is a Gaussian mixture sum_i w_ki N(M_k xi; Z_ki, diag(h_k^2)). With A_k = diag(1/h_k) M_k
+    every term's exponent is linear in xi apart from ||A_k xi||^2, so a batch of candidates costs
+    two matrix products and one log-sum-exp over the padded (terms x neighbours) kernel table.
+    """
+
+    def __init__(self, terms: list[ExpertTerm]) -> None:
+        self.terms = terms
+        k = len(terms)
+        m = max(len(t.conditional.weights) for t in terms)
+        a = np.stack([t.motion_map / t.conditional.bandwidths[:, None] for t in terms])  # (K,6,6)
+        zs = np.zeros((k, m, 6))
+        c = np.full((k, m), -np.inf)
+        for i, t in enumerate(terms):
+            cond = t.conditional
+            s = cond.z / cond.bandwidths
+            zs[i, : len(s)] = s
+            c[i, : len(s)] = -0.5 * (s**2).sum(-1) + cond.log_weights + cond.log_norm
+        self.k, self.m = k, m
+        self.a_flat = a.reshape(k * 6, 6)
+        self.u = np.einsum("kji,kmj->kmi", a, zs)  # A_k^T zs_ki (K,m,6)
+        self.u_flat = self.u.reshape(k * m, 6)
+        self.c = c
+        self.q_sum = np.einsum("kji,kjl->il", a, a)
+        self.q_sum_inv = np.linalg.inv(self.q_sum)
+
+    def _table(self, xi: Array) -> Array:
+        p = len(xi)
+        ax = (xi @ self.a_flat.T).reshape(p, self.k, 6)
+        q = (ax**2).sum(-1)
+        lin = (xi @ self.u_flat.T).reshape(p, self.k, self.m)
+        return lin - 0.5 * q[:, :, None] + self.c[None]
+
+    def term_log_densities(self, xi: Array) -> Array:
+        """(P, K) log density of each term."""
+        t = self._table(np.atleast_2d(xi))
+        mx = t.max(-1)
+        return mx + np.log(np.exp(t - mx[..., None]).sum(-1))
+
+    def log_density(self, xi: Array) -> Array:
+        """(P,) log product density."""
+        return self.term_log_densities(xi).sum(-1)
+
+    def mean_shift(self, xi: Array, steps: int) -> Array:
+        """Fixed-point (EM) steps xi <- (sum_k A_k^T A_k)^-1 sum_k A_k^T sum_i r_ki zs_ki, r = responsibilities;
+        each step does not decrease the product density."""
+        x = np.atleast_2d(np.asarray(xi, float)).copy()
+        for _ in range(steps):
+            t = self._table(x)
+            t -= t.max(-1, keepdims=True)
+            r = np.exp(t)
+            r /= r.sum(-1, keepdims=True)
+            rhs = np.einsum("pkm,kmi->pi", r, self.u)
+            x = rhs @ self.q_sum_inv.T
+        return x
+
+    def sample(self, count: int, rng: np.random.Generator) -> Array:
+        """Candidates drawn from the experts (importance sampling + Gaussian, Sec. 5.3.4), each term
+        in turn, mapped back to object body twists."""
+        if count <= 0:
+            return np.zeros((0, 6))
+        per = np.full(self.k, count // self.k)
+        per[: count % self.k] += 1
+        out = []
+        for n, term in zip(per, self.terms):
+            if n:
+                z = term.conditional.sample(int(n), rng)
+                out.append(np.linalg.solve(term.motion_map, z.T).T)
+        return np.vstack(out)
+
+
+class PoEPredictor:
+    """Product-of-experts push predictor (thesis Sec. 5.3), scikit-learn style.
+
+    Hyper-parameters: bandwidth_scale (the one KDE scale, Sec. 5.4.1.2), d_max, max_neighbours,
+    min_neighbours (Eqs. 5.21-5.23); population, generations, de_factor, de_crossover (Appendix
+    C.1); mean_shift_steps, refine_members (refinement of the best DE members); rest_fraction
+    (largest share of at-rest samples kept in the shape experts: when most training steps are
+    at rest those would dominate the shape experts and the product would predict no motion);
+    max_samples (cap per expert, None = all); touch_tolerance (m, Sec. 5.2.1); seed.
+    """
+
+    method: ClassVar[str] = "poe"
+
+    def __init__(
+        self,
+        bandwidth_scale: float = 1.0,
+        d_max: float = 16.0,
+        max_neighbours: int = 48,
+        min_neighbours: int = 4,
+        population: int = 24,
+        generations: int = 12,
+        de_factor: float = 0.5,
+        de_crossover: float = 0.9,
+        mean_shift_steps: int = 4,
+        refine_members: int = 4,
+        rest_fraction: float = 0.2,
+        max_samples: int | None = None,
+        touch_tolerance: float = rep.TOUCH_TOLERANCE,
+        seed: int = 0,
+    ) -> None:
+        self.bandwidth_scale = bandwidth_scale
+        self.d_max = d_max
+        self.max_neighbours = max_neighbours
+        self.min_neighbours = min_neighbours
+        self.population = population
+        self.generations = generations
+        self.de_factor = de_factor
+        self.de_crossover = de_crossover
+        self.mean_shift_steps = mean_shift_steps
+        self.refine_members = refine_members
+        self.rest_fraction = rest_fraction
+        self.max_samples = max_samples
+        self.touch_tolerance = touch_tolerance
+        self.seed = seed
+
+    # scikit-learn conventions.
+
+    _PARAM_NAMES: ClassVar[tuple[str, ...]] = (
+        "bandwidth_scale",
+        "d_max",
+        "max_neighbours",
+        "min_neighbours",
+        "population",
+        "generations",
+        "de_factor",
+        "de_crossover",
+        "mean_shift_steps",
+        "refine_members",
+        "rest_fraction",
+        "max_samples",
+        "touch_tolerance",
+        "seed",
+    )
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in self._PARAM_NAMES}
+
+    def set_params(self, **params: Any) -> PoEPredictor:
+        for name, value in params.items():
+            if name not in self._PARAM_NAMES:
+                raise ValueError(f"{type(self).__name__}: unknown hyper-parameter {name!r}")
+            setattr(self, name, value)
+        return self
+
+    def _kde_params(self) -> dict[str, Any]:
+        return {
+            "bandwidth_scale": self.bandwidth_scale,
+            "d_max": self.d_max,
+            "max_neighbours": self.max_neighbours,
+            "min_neighbours": self.min_neighbours,
+        }
+
+    # Learning.
+
+    def fit(self, trials: list[Trial]) -> PoEPredictor:
+        """Store the contact-phase steps of the trials as samples of each expert's joint distribution."""
+        trials = list(trials)
+        if not trials:
+            raise ValueError("fit: no trials")
+        kinds = {t.shape.kind for t in trials}
+        if len(kinds) != 1:
+            raise ValueError(f"fit: trials of several shape kinds {sorted(kinds)}; learn one model per kind")
+        self.shape_kind_ = kinds.pop()
+        self.experts_ = make_experts(self.method, self.shape_kind_, self._kde_params())
+        rng = np.random.default_rng(self.seed)
+        ys: list[list[Array]] = [[] for _ in self.experts_]
+        zs: list[list[Array]] = [[] for _ in self.experts_]
+        for trial in trials:
+            if not trial.has_object_trajectory:
+                raise ValueError(f"fit: trial {trial.name!r} has no full object trajectory")
+            a = rep.as_matrices(trial.finger_poses)
+            b = rep.as_matrices(trial.object_poses)
+            if len(a) < 2:
+                continue
+            start = rep.split_contact_phase(trial.shape, a, b, tolerance=self.touch_tolerance)
+            if start >= len(a) - 1:
+                continue
+            sl = slice(start, len(a) - 1)
+            twists = body_twists_of(b)[sl]
+            for i, expert in enumerate(self.experts_):
+                y, z = expert.training_samples(trial.shape, b[sl], a[sl], a[start + 1 :], twists)
+                ys[i].append(y)
+                zs[i].append(z)
+        if not ys[0]:
+            raise ValueError("fit: no trial has a contact phase (the finger never touches the object)")
+        for i, expert in enumerate(self.experts_):
+            y, z = np.concatenate(ys[i]), np.concatenate(zs[i])
+            if isinstance(expert, ShapeExpert):
+                y, z = _limit_rest(y, z, self.rest_fraction, rng)
+            if self.max_samples is not None and len(y) > self.max_samples:
+                keep = np.sort(rng.choice(len(y), self.max_samples, replace=False))
+                y, z = y[keep], z[keep]
+            expert.fit_samples(y, z)
+        z_all = self.experts_[0].kde.z_
+        span = z_all.max(0) - z_all.min(0)
+        margin = 0.25 * span + 3.0 * self.experts_[0].kde.h_z_
+        self.lower_ = np.minimum(z_all.min(0), 0.0) - margin
+        self.upper_ = np.maximum(z_all.max(0), 0.0) + margin
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "experts_"):
+            raise RuntimeError(f"{type(self).__name__}: not fitted (call fit or load a model)")
+
+    # Prediction.
+
+    def step_product(self, context: StepContext) -> ProductDensity | None:
+        """The product of the experts' terms for one step, or None when no expert has samples."""
+        terms = [term for expert in self.experts_ for term in expert.prepare(context)]
+        return ProductDensity(terms) if terms else None
+
+    def maximise(self, product: ProductDensity, rng: np.random.Generator, want_modes: bool = False):
+        """(best xi (6,), its log density, [(xi, log density) of other distinct modes]) by DE + mean shift."""
+        pop_size = max(int(self.population), 6)
+        seeds = [np.zeros((1, 6)), product.mean_shift(np.zeros((1, 6)), 1)]
+        seeds.append(product.sample(pop_size - 2 - pop_size // 4, rng))
+        init = np.vstack(seeds)
+        result = differential_evolution(
+            lambda x: -product.log_density(x),
+            self.lower_,
+            self.upper_,
+            rng,
+            population_size=pop_size,
+            generations=self.generations,
+            factor=self.de_factor,
+            crossover=self.de_crossover,
+            initial_population=init,
+        )
+        order = np.argsort(result.fitness)
+        members = result.population if want_modes else result.population[order[: max(self.refine_members, 1)]]
+        refined = product.mean_shift(members, self.mean_shift_steps) if self.mean_shift_steps else members
+        refined = np.clip(refined, self.lower_, self.upper_)
+        values = product.log_density(refined)
+        candidates = np.vstack([result.x[None], refined])
+        scores = np.concatenate([[-result.fun], values])
+        best = int(np.argmax(scores))
+        modes: list[tuple[Array, float]] = []
+        if want_modes:
+            metric = product.q_sum / product.k
+            ranked = np.argsort(-scores)
+            kept: list[int] = []
+            for i in ranked:
+                d = candidates[kept] - candidates[i] if kept else np.zeros((0, 6))
+                if kept and np.min(np.einsum("ni,ij,nj->n", d, metric, d)) < 4.0:
+                    continue
+                kept.append(int(i))
+            modes = [(candidates[i], float(scores[i])) for i in kept if i != best]
+        return candidates[best], float(scores[best]), modes
+
+    def predict(
+        self,
+        shape: ObjectShape,
+        initial_object_pose: Array,
+        finger_stamps_ns: Array,
+        finger_poses: Array,
+        *,
+        num_modes: int = 0,
+    ) -> Prediction:
+        """Open-loop prediction of the object poses (T,7) at the finger stamps from the initial pose."""
+        self._check_fitted()
+        pose0, _stamps, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
+        if shape.kind != self.shape_kind_:
+            raise PredictionInputError(
+                f"shape: the model was learned for kind {self.shape_kind_!r}, the request is a {shape.kind!r}"
+            )
+        a = rep.as_matrices(fingers)
+        rng = np.random.default_rng(self.seed)
+        poses, logs, branches = self._rollout(shape, a, rb.pose_vector_to_matrix(pose0), 0, rng, num_modes > 0)
+        modes: list[tuple[float, Array]] = []
+        if num_modes > 0 and branches:
+            branches.sort(key=lambda b: -b[0])
+            chosen: list[tuple[float, int, Array]] = []
+            for weight, t, xi in branches:
+                if all(abs(t - c[1]) >= 5 for c in chosen):
+                    chosen.append((weight, t, xi))
+                if len(chosen) >= num_modes:
+                    break
+            for weight, t, xi in chosen:
+                start = poses[t] @ rb.se3_exp(xi)
+                sub_rng = np.random.default_rng([self.seed, t])
+                tail, _, _ = self._rollout(shape, a, start, t + 1, sub_rng, False)
+                mode_poses = np.concatenate([poses[: t + 1], tail])
+                modes.append((weight, rb.matrix_to_pose_vector(mode_poses)))
+        return Prediction(rb.matrix_to_pose_vector(poses), np.asarray(logs, float), modes)
+
+    def _rollout(self, shape: ObjectShape, a: Array, b0: Array, t0: int, rng: np.random.Generator, track: bool):
+        """Poses (T - t0, 4, 4) from step t0 (pose b0) to the end, log densities, and (if track) the
+        alternative modes as (weight, step, xi)."""
+        poses = [b0]
+        logs = [0.0]
+        branches: list[tuple[float, int, Array]] = []
+        in_contact = t0 > 0  # a branch starts inside the contact phase
+        b = b0
+        for t in range(t0, len(a) - 1):
+            if not in_contact:
+                in_contact = bool(rep.touching_next(shape, a[t + 1], b, self.touch_tolerance))
+            if not in_contact:
+                poses.append(b)
+                logs.append(0.0)
+                continue
+            product = self.step_product(StepContext(shape, b, a[t], a[t + 1]))
+            if product is None:
+                poses.append(b)
+                logs.append(float("nan"))
+                continue
+            xi, logp, alternatives = self.maximise(product, rng, track)
+            if track and alternatives:
+                alt_xi, alt_logp = max(alternatives, key=lambda m: m[1])
+                weight = float(1.0 / (1.0 + np.exp(min(logp - alt_logp, 700.0))))
+                branches.append((weight, t, alt_xi))
+            b = _orthonormalise(b @ rb.se3_exp(xi))
+            poses.append(b)
+            logs.append(logp)
+        return np.stack(poses), logs, branches
+
+    # State (model files).
+
+    def get_state(self) -> tuple[dict[str, Array], dict]:
+        self._check_fitted()
+        arrays: dict[str, Array] = {"lower": self.lower_, "upper": self.upper_}
+        experts = []
+        for i, expert in enumerate(self.experts_):
+            arrays.update(expert.get_state(f"e{i}_"))
+            experts.append({"name": expert.name, "samples": int(expert.kde.n_samples)})
+        meta = {
+            "method": self.method,
+            "shape_kind": self.shape_kind_,
+            "hyper_parameters": self.get_params(),
+            "experts": experts,
+        }
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, Array], meta: dict) -> PoEPredictor:
+        if meta.get("method") != cls.method:
+            raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
+        predictor = cls(**meta.get("hyper_parameters", {}))
+        predictor.shape_kind_ = str(meta["shape_kind"])
+        predictor.experts_ = make_experts(cls.method, predictor.shape_kind_, predictor._kde_params())
+        names = [e["name"] for e in meta.get("experts", [])]
+        if names != [e.name for e in predictor.experts_]:
+            raise ValueError(f"model state: experts {names} do not match method {cls.method!r}")
+        for i, expert in enumerate(predictor.experts_):
+            try:
+                expert.set_state(arrays, f"e{i}_")
+            except KeyError as exc:
+                raise ValueError(f"model state: missing array {exc.args[0]!r}") from exc
+        predictor.lower_ = np.asarray(arrays["lower"], float)
+        predictor.upper_ = np.asarray(arrays["upper"], float)
+        return predictor
+
+
+def _orthonormalise(t: Array) -> Array:
+    u, _, vt = np.linalg.svd(t[:3, :3])
+    out = t.copy()
+    out[:3, :3] = u @ vt
+    return out
+
+
+def _limit_rest(y: Array, z: Array, fraction: float, rng: np.random.Generator) -> tuple[Array, Array]:
+    """Keep every moving sample and at most `fraction` of the result at rest (identity motion)."""
+    rest = (np.linalg.norm(z[:, :3], axis=1) <= rep.REST_TRANSLATION) & (
+        np.linalg.norm(z[:, 3:], axis=1) <= rep.REST_ROTATION
+    )
+    moving = np.flatnonzero(~rest)
+    still = np.flatnonzero(rest)
+    if not len(moving) or fraction >= 1.0:
+        return y, z
+    allowed = int(fraction / max(1.0 - fraction, 1e-9) * len(moving))
+    if len(still) > allowed:
+        still = rng.choice(still, allowed, replace=False)
+    keep = np.sort(np.concatenate([moving, still]))
+    return y[keep], z[keep]
+
+
+class PoELocalPredictor(PoEPredictor):
+    """Global and local experts (Eq. 5.10)."""
+
+    method: ClassVar[str] = "poe_local"
+
+
+class GlobalPredictor(PoEPredictor):
+    """The single global expert (Eq. 5.6), maximised like the products."""
+
+    method: ClassVar[str] = "global"
+
+
+class GlobalContactPredictor(PoEPredictor):
+    """The global expert with the finger-object contact frame (Eq. 5.13)."""
+
+    method: ClassVar[str] = "global_contact"
+
+
+class GlobalParamPredictor(PoEPredictor):
+    """The global expert with the object parameter vector (Eq. 5.14)."""
+
+    method: ClassVar[str] = "global_param"
+
+
+class PoEParamPredictor(PoEPredictor):
+    """Global expert with the parameter vector (Eq. 5.14), local and shape experts."""
+
+    method: ClassVar[str] = "poe_param"
+
+
+__all__ = [
+    "ConditionalKDE",
+    "Expert",
+    "GlobalContactPredictor",
+    "GlobalParamPredictor",
+    "GlobalPredictor",
+    "PoELocalPredictor",
+    "PoEParamPredictor",
+    "PoEPredictor",
+    "ProductDensity",
+]
