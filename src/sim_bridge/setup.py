@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = "sim_bridge"
@@ -9,6 +11,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/urdf", glob("urdf/*")),
+        ("share/" + package_name + "/config", glob("config/*")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -16,8 +20,8 @@ setup(
     description="pybullet stand-in for the Katana cell: arm, table, objects, camera and firmware emulator.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
-        "pushcell.commands": [],
-        "pushcell.benchmarks": [],
+        "console_scripts": ["sim_node = sim_bridge.sim_node:main"],
+        "pushcell.commands": ["sim = sim_bridge.cli:register"],
+        "pushcell.benchmarks": ["sim = sim_bridge.bench:main"],
     },
 )

@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pybullet
+
 from pushcell_common.rigid_body import Array, make_transform, transform_inverse
 
 # Default placement: above and to the side of the push area around (0, 0.35) m, looking at it

@@ -7,6 +7,7 @@ code, used by sim_bridge's tests and to choose configurations of the simulated a
 from __future__ import annotations
 
 import numpy as np
+
 from pushcell_common.rigid_body import Array
 
 L0, L1, L2, L3 = 0.2035, 0.1902, 0.1391, 0.1916

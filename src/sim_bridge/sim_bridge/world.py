@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
 from pushcell_common.rigid_body import (
     Array,
     make_transform,
@@ -33,8 +35,6 @@ from pushcell_common.rigid_body import (
     transform_inverse,
 )
 from pushcell_common.shapes import ObjectShape
-from pybullet_utils.bullet_client import BulletClient
-
 from sim_bridge.physics import NOMINAL, PhysicsSettings
 
 JOINT_NAMES = tuple(f"katana_joint{i}" for i in range(1, 6))

@@ -3,6 +3,7 @@
 import numpy as np
 import pybullet
 import pytest
+
 from sim_bridge.camera import TableCamera
 from sim_bridge.world import CellWorld
 

@@ -1,0 +1,64 @@
+"""`pushcell sim ...`: batch push trials without ROS (entry point group pushcell.commands)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from pushcell_common.shapes import ObjectShape, ShapeError
+from sim_bridge.physics import PRESETS
+from sim_bridge.scenarios import SCENARIOS
+
+
+def load_shape(path: str | Path) -> ObjectShape:
+    """An ObjectShape from a YAML file ({kind, dimensions (list or mapping), mass});
+    ShapeError names the file and the bad field."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ShapeError(f"{path}: cannot read shape file: {exc}") from exc
+    try:
+        return ObjectShape.from_dict(data)
+    except (ShapeError, TypeError, ValueError) as exc:
+        raise ShapeError(f"{path}: {exc}") from exc
+
+
+def _cmd_pushes(args: argparse.Namespace) -> int:
+    from sim_bridge.pushes import PushSamplingError, generate_pushes  # imports pybullet
+
+    try:
+        shape = load_shape(args.shape)
+        start = time.perf_counter()
+        paths = generate_pushes(shape, args.scenario, args.count, args.seed, args.out, args.jobs, args.physics)
+    except (ShapeError, ValueError, FileExistsError, PushSamplingError) as exc:
+        print(f"pushcell sim pushes: error: {exc}", file=sys.stderr)
+        return 2
+    wall = time.perf_counter() - start
+    what = f"{args.scenario}, seed {args.seed}, {args.physics}"
+    print(f"wrote {len(paths)} trials ({what}) to {args.out} in {wall:.1f} s")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("sim", help="simulated cell tools (sim_bridge)")
+    sub = parser.add_subparsers(dest="sim_command", required=True)
+    p = sub.add_parser(
+        "pushes",
+        help="random straight pushes in pybullet, one trial bag each",
+        description="Scenarios: " + "; ".join(f"{n}: {s.description}" for n, s in sorted(SCENARIOS.items())),
+    )
+    p.add_argument(
+        "--shape", required=True, help="ObjectShape YAML (e.g. share/sim_bridge/config/standard_polyflap.yaml)"
+    )
+    p.add_argument("--scenario", required=True, choices=sorted(SCENARIOS))
+    p.add_argument("--count", type=int, required=True)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--out", required=True, help="output directory (trial_NNNN bags and pushes.json)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (same data for any number)")
+    p.add_argument("--physics", choices=sorted(PRESETS), default="nominal", help="physics settings set")
+    p.set_defaults(func=_cmd_pushes)

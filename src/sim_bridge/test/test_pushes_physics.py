@@ -1,0 +1,108 @@
+"""Pushed objects behave as they should: slide, topple, yaw; same seed, same trial."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pushcell_common.rigid_body import pose_vector_to_matrix, rotation_angle
+from pushcell_common.shapes import ObjectShape
+from sim_bridge.physics import NOMINAL, REALITY
+from sim_bridge.pushes import plan_contact_push, resting_pose, sample_trial, simulate_push, simulate_trial
+from sim_bridge.scenarios import SCENARIOS, get_scenario
+from sim_bridge.world import CellWorld
+
+
+def _push(shape, face, height, lateral=0.0, angle=0.0, settings=NOMINAL):
+    scenario = get_scenario("mixed")
+    pose = resting_pose(shape, 0.0, 0.35, 0.0)
+    plan = plan_contact_push(scenario, shape, pose, face, "orthogonal", height, lateral, angle, 0.25, 0.03)
+    with CellWorld(settings) as world:
+        result = simulate_push(world, shape, pose, plan)
+    first = pose_vector_to_matrix(result.object_poses[0])
+    last = pose_vector_to_matrix(result.object_poses[-1])
+    tilt = math.degrees(math.acos(np.clip(last[2, 2], -1.0, 1.0)))
+    yaw = math.degrees(math.atan2(last[1, 0], last[0, 0]))
+    return result, first, last, tilt, yaw
+
+
+def test_polyflap_pushed_low_and_centrally_slides():
+    _, first, last, tilt, yaw = _push(ObjectShape.standard_polyflap(), "front", 0.2)
+    moved = last[:3, 3] - first[:3, 3]
+    assert moved[1] > 0.12, moved  # slid forward along the push (+y)
+    assert abs(moved[0]) < 0.03 and abs(moved[2]) < 0.002
+    assert tilt < 5.0 and abs(yaw) < 10.0, (tilt, yaw)
+    # It starts at rest on its bottom flange: body origin at z = thickness.
+    assert abs(first[2, 3] - 0.004) < 2e-4
+
+
+def test_polyflap_pushed_high_on_its_upright_flange_topples():
+    _, first, last, tilt, _yaw = _push(ObjectShape.standard_polyflap(), "back", 0.85)
+    assert tilt > 70.0, tilt  # fell over the hinge onto its upright flange
+    assert np.linalg.norm(last[:2, 3] - first[:2, 3]) < 0.05
+
+
+def test_box_pushed_off_centre_yaws():
+    box = ObjectShape("box", (0.08, 0.08, 0.08), 0.1)
+    _, _, _, tilt_c, yaw_c = _push(box, "side", 0.3, lateral=0.0)
+    assert tilt_c < 5.0
+    _, first, last, tilt, yaw = _push(box, "side", 0.3, lateral=0.75)
+    assert abs(yaw) > 15.0 and tilt < 5.0, (yaw, tilt)
+    assert abs(yaw_c) < 5.0  # the central push does not
+    assert np.linalg.norm(last[:2, 3] - first[:2, 3]) > 0.05
+
+
+def test_same_seed_gives_identical_trials_and_other_seeds_differ():
+    shape = ObjectShape.standard_polyflap()
+    scenario = get_scenario("mixed")
+    a = simulate_trial(sample_trial(scenario, shape, 5, 3))
+    b = simulate_trial(sample_trial(scenario, shape, 5, 3))
+    assert np.array_equal(a.finger_poses, b.finger_poses) and np.array_equal(a.object_poses, b.object_poses)
+    # Trial 3 computed after other trials in a reused world (as a batch worker does) is the same.
+    with CellWorld() as world:
+        for i in (0, 1):
+            spec = sample_trial(scenario, shape, 5, i)
+            simulate_push(world, spec.shape, spec.object_pose, spec.plan)
+        spec = sample_trial(scenario, shape, 5, 3)
+        c = simulate_push(world, spec.shape, spec.object_pose, spec.plan)
+    assert np.array_equal(a.object_poses, c.object_poses)
+    d = sample_trial(scenario, shape, 6, 3)
+    assert not np.allclose(d.object_pose, sample_trial(scenario, shape, 5, 3).object_pose)
+
+
+def test_trial_timing_and_finger_follows_plan_exactly():
+    spec = sample_trial(get_scenario("mixed"), ObjectShape.standard_polyflap(), 1, 0)
+    trial = simulate_trial(spec)
+    assert len(trial.finger_poses) == 151
+    assert np.array_equal(np.diff(trial.finger_stamps_ns) // 1000, np.full(150, 66666)) or np.all(
+        np.abs(np.diff(trial.finger_stamps_ns) - 1e9 / 15) <= 1
+    )
+    times = trial.times_s
+    planned = np.array([spec.plan.position_at(t) for t in times])
+    # Kinematic control: the sampled finger is on the planned path (sub-millimetre).
+    assert np.abs(trial.finger_poses[:, :3] - planned).max() < 1e-3
+    path = np.linalg.norm(trial.finger_poses[-1, :3] - trial.finger_poses[0, :3])
+    assert 0.2 < path < 0.33
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_every_scenario_samples_clear_pushes(name):
+    base = ObjectShape("box", (0.08, 0.08, 0.08), 0.1) if name == "box" else ObjectShape.standard_polyflap()
+    scenario = get_scenario(name)
+    shapes = set()
+    for i in range(15):
+        spec = sample_trial(scenario, base, 11, i)
+        assert spec.plan.start[2] > 0.015
+        assert 0.07 < np.linalg.norm(spec.plan.end - spec.plan.start) < 0.3
+        shapes.add(spec.shape.dimensions)
+    assert len(shapes) == (1 if scenario.shape_variation in (None, "box") else 15)
+    with pytest.raises(ValueError, match="scenario"):
+        get_scenario("nope")
+
+
+def test_reality_physics_differs_from_nominal():
+    shape = ObjectShape.standard_polyflap()
+    nominal = _push(shape, "front", 0.2)[2]
+    real = _push(shape, "front", 0.2, settings=REALITY)[2]
+    assert not np.allclose(nominal, real, atol=1e-4)
+    assert rotation_angle(nominal[:3, :3].T @ real[:3, :3]) < 0.5
