@@ -17,7 +17,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [],
-        "pushcell.commands": [],
+        "pushcell.commands": ["experiment = poe_predictor.experiments.cli:register"],
         "pushcell.benchmarks": [],
     },
 )
