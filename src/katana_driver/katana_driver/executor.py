@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from katana_driver import protocol as P
+from katana_driver import protocol as proto
 from katana_driver.limits import TICK_S
 from katana_driver.link import FirmwareState, KatanaLink
 from katana_driver.safety import KATANA_LIMITS, JointLimits, TrajectoryRejectedError, check_trajectory
@@ -71,7 +71,7 @@ class TrajectoryExecutor:
         self._lock = threading.RLock()
         self._active: Motion | None = None
         self._ids = itertools.count(1)
-        self._last_status = P.ST_IDLE
+        self._last_status = proto.ST_IDLE
         link.on_state = self._on_state
         link.on_fault = self._on_fault
 
@@ -102,7 +102,7 @@ class TrajectoryExecutor:
         with self._lock:
             active = self._active
             boundary = None
-            if active is not None and not active.done.is_set() and state.status == P.ST_MOVING:
+            if active is not None and not active.done.is_set() and state.status == proto.ST_MOVING:
                 boundary = self._boundary(active, state)
             if boundary is not None:
                 after_id, q0, v0 = boundary
@@ -121,7 +121,7 @@ class TrajectoryExecutor:
             counts = to_counts(segments)
             now = time.monotonic()
             if after_id is None:
-                if state.status in (P.ST_STOPPED, P.ST_LINK_LOST, P.ST_UNDERRUN):
+                if state.status in (proto.ST_STOPPED, proto.ST_LINK_LOST, proto.ST_UNDERRUN):
                     ok, msg = self.link.clear()
                     if not ok:
                         raise TrajectoryRejectedError(f"cannot clear the firmware: {msg}")
@@ -173,13 +173,13 @@ class TrajectoryExecutor:
                 m.max_tracking_error = max(m.max_tracking_error, err)
                 m.progress = float((m._starts[k] + state.elapsed_ticks) / m.segments.total_ticks)
                 last = k == len(m.seg_ids) - 1 and state.elapsed_ticks >= m.segments.durations[k]
-                if state.status == P.ST_IDLE and last:
+                if state.status == proto.ST_IDLE and last:
                     m.progress = 1.0
                     m.finish(True, f"trajectory executed ({len(m.seg_ids)} segments, {m.underruns} underruns)")
                     return
-            if state.status == P.ST_UNDERRUN and previous != P.ST_UNDERRUN:
+            if state.status == proto.ST_UNDERRUN and previous != proto.ST_UNDERRUN:
                 m.underruns += 1
-            if state.status in (P.ST_STOPPED, P.ST_LINK_LOST):
+            if state.status in (proto.ST_STOPPED, proto.ST_LINK_LOST):
                 m.finish(False, f"firmware {state.status_name}: arm holding")
 
     def _on_fault(self, reason: str) -> None:

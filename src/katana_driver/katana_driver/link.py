@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import serial
 
-from katana_driver import protocol as P
+from katana_driver import protocol as proto
 from katana_driver.encoders import counts_to_angles
 
 log = logging.getLogger("katana_driver.link")
@@ -42,7 +42,7 @@ class FirmwareState:
 
     @property
     def status_name(self) -> str:
-        return P.STATUS_NAMES.get(self.status, f"status {self.status}")
+        return proto.STATUS_NAMES.get(self.status, f"status {self.status}")
 
 
 @dataclass
@@ -123,7 +123,7 @@ class KatanaLink:
         self.capacity = 16
         self.last_error = ""
         self._ser: serial.SerialBase | None = None
-        self._decoder = P.StreamDecoder()
+        self._decoder = proto.StreamDecoder()
         self._seq = 0
         self._lock = threading.RLock()
         self._outbox: deque[_OutSegment] = deque()
@@ -211,7 +211,7 @@ class KatanaLink:
         with self._lock:
             self._outbox.clear()
             self._inflight.clear()
-        return self._command(P.STOP, b"", timeout)
+        return self._command(proto.STOP, b"", timeout)
 
     def clear(self, timeout: float = 1.0) -> tuple[bool, str]:
         """CLEAR: drop the firmware buffer, leave stop/link-lost hold, resynchronise segment ids."""
@@ -219,8 +219,8 @@ class KatanaLink:
             self._outbox.clear()
             self._inflight.clear()
             self._next_id = max(self._next_id, self._last_sent_id + 1)
-            payload = P.encode_clear(self._next_id)
-        return self._command(P.CLEAR, payload, timeout)
+            payload = proto.encode_clear(self._next_id)
+        return self._command(proto.CLEAR, payload, timeout)
 
     # ---------------------------------------------------------------- internals
     def _queue_segments(self, durations, coeffs, *, first: bool, last: bool, replace_after: int | None) -> list[int]:
@@ -229,16 +229,16 @@ class KatanaLink:
         for k in range(durations.shape[0]):
             flags = 0
             if first and k == 0:
-                flags |= P.FLAG_FIRST
+                flags |= proto.FLAG_FIRST
             if last and k == durations.shape[0] - 1:
-                flags |= P.FLAG_LAST
+                flags |= proto.FLAG_LAST
             after = 0
             if replace_after is not None and k == 0:
-                flags |= P.FLAG_REPLACE
+                flags |= proto.FLAG_REPLACE
                 after = replace_after
             seg = _OutSegment(self._next_id, int(durations[k]), np.asarray(coeffs[k], float), flags, after)
             # encode now: a segment that does not fit the protocol is refused before anything is sent
-            P.SegmentMsg(seg.seg_id, seg.duration, seg.coeffs, seg.flags, seg.after_id).encode_payload()
+            proto.SegmentMsg(seg.seg_id, seg.duration, seg.coeffs, seg.flags, seg.after_id).encode_payload()
             ids.append(self._next_id)
             self._next_id += 1
             self._outbox.append(seg)
@@ -251,7 +251,7 @@ class KatanaLink:
         with self._lock:
             self._commands.append(cmd)
         if not cmd.done.wait(timeout):
-            return False, f"no reply to {P.TYPE_NAMES[msg_type]} within {timeout} s"
+            return False, f"no reply to {proto.TYPE_NAMES[msg_type]} within {timeout} s"
         return cmd.ok, cmd.message
 
     def _next_seq(self) -> int:
@@ -304,20 +304,20 @@ class KatanaLink:
         try:
             with contextlib.suppress(Exception):
                 ser.reset_input_buffer()
-            hello = self._handshake_request(P.HELLO, P.encode_hello(), P.HELLO_REPLY)
+            hello = self._handshake_request(proto.HELLO, proto.encode_hello(), proto.HELLO_REPLY)
             if hello is None:
                 raise OSError("no HELLO reply")
-            reply = P.HelloReplyMsg.decode_payload(hello.payload)
-            if reply.version != P.PROTOCOL_VERSION or reply.joints != P.N_JOINTS:
+            reply = proto.HelloReplyMsg.decode_payload(hello.payload)
+            if reply.version != proto.PROTOCOL_VERSION or reply.joints != proto.N_JOINTS:
                 raise OSError(f"firmware speaks version {reply.version} with {reply.joints} joints")
             self.capacity = reply.capacity
             self.high_mark = min(self.high_mark, reply.capacity)
             with self._lock:
                 self._next_id = max(self._next_id, self._last_sent_id + 1, reply.next_seg_id)
-                clear_payload = P.encode_clear(self._next_id)
-            if self._handshake_request(P.CLEAR, clear_payload, P.ACK) is None:
+                clear_payload = proto.encode_clear(self._next_id)
+            if self._handshake_request(proto.CLEAR, clear_payload, proto.ACK) is None:
                 raise OSError("no reply to CLEAR")
-        except (serial.SerialException, OSError, P.ProtocolError) as exc:
+        except (serial.SerialException, OSError, proto.ProtocolError) as exc:
             self.last_error = f"handshake with {self.url} failed: {exc}"
             self._close_port()
             return False
@@ -327,10 +327,10 @@ class KatanaLink:
         log.info("katana link: connected to %s (buffer %d)", self.url, self.capacity)
         return True
 
-    def _handshake_request(self, msg_type: int, payload: bytes, reply_type: int, tries: int = 8) -> P.Frame | None:
+    def _handshake_request(self, msg_type: int, payload: bytes, reply_type: int, tries: int = 8) -> proto.Frame | None:
         for _ in range(tries):
             seq = self._next_seq()
-            self._write(P.encode_frame(seq, msg_type, payload))
+            self._write(proto.encode_frame(seq, msg_type, payload))
             deadline = time.monotonic() + 0.1
             while time.monotonic() < deadline:
                 data = self._ser.read(max(1, self._ser.in_waiting))
@@ -367,20 +367,20 @@ class KatanaLink:
         with self._lock:
             if now - self._last_state_req >= self.state_period_s:
                 self._last_state_req = now
-                self._write(P.encode_frame(self._next_seq(), P.GET_STATE))
+                self._write(proto.encode_frame(self._next_seq(), proto.GET_STATE))
             while self._commands:
                 cmd = self._commands.popleft()
                 cmd.seq = self._next_seq()
                 cmd.sent_at = now
                 self._pending[cmd.seq] = cmd
-                self._write(P.encode_frame(cmd.seq, cmd.msg_type, cmd.payload))
+                self._write(proto.encode_frame(cmd.seq, cmd.msg_type, cmd.payload))
             for cmd in list(self._pending.values()):
                 if now - cmd.sent_at > self.reply_timeout_s:
                     cmd.retries += 1
                     if cmd.retries > self.max_retries:
-                        raise OSError(f"no reply to {P.TYPE_NAMES[cmd.msg_type]}")
+                        raise OSError(f"no reply to {proto.TYPE_NAMES[cmd.msg_type]}")
                     cmd.sent_at = now
-                    self._write(P.encode_frame(cmd.seq, cmd.msg_type, cmd.payload))
+                    self._write(proto.encode_frame(cmd.seq, cmd.msg_type, cmd.payload))
             self._retransmit_timed_out(now)
             self._pump(now)
             faults, self._deferred_faults = self._deferred_faults, []
@@ -401,15 +401,15 @@ class KatanaLink:
                 self._refilling = self._estimated_fill() < self.high_mark
                 break
             head = self._outbox[0]
-            if any(s.flags & P.FLAG_REPLACE for s in self._inflight.values()):
+            if any(s.flags & proto.FLAG_REPLACE for s in self._inflight.values()):
                 break  # nothing goes behind a replacement until the firmware has taken it
-            if head.flags & P.FLAG_REPLACE and any(i <= head.after_id for i in self._inflight):
+            if head.flags & proto.FLAG_REPLACE and any(i <= head.after_id for i in self._inflight):
                 break  # the boundary segment must be in the firmware before the replacement
             self._outbox.popleft()
-            head.frame = P.encode_frame(
+            head.frame = proto.encode_frame(
                 self._next_seq(),
-                P.SEGMENT,
-                P.SegmentMsg(head.seg_id, head.duration, head.coeffs, head.flags, head.after_id).encode_payload(),
+                proto.SEGMENT,
+                proto.SegmentMsg(head.seg_id, head.duration, head.coeffs, head.flags, head.after_id).encode_payload(),
             )
             head.sent_at = head.first_sent = now
             self._inflight[head.seg_id] = head
@@ -431,18 +431,18 @@ class KatanaLink:
         self._write(seg.frame)
         self.stats.retransmissions += 1
 
-    def _handle(self, frame: P.Frame, now: float) -> None:
+    def _handle(self, frame: proto.Frame, now: float) -> None:
         try:
-            msg = P.decode_reply(frame)
-        except P.ProtocolError:
+            msg = proto.decode_reply(frame)
+        except proto.ProtocolError:
             return  # a corrupted frame that passed the CRC, or a type we do not know: ignore
-        if isinstance(msg, P.StateMsg):
+        if isinstance(msg, proto.StateMsg):
             self._on_state_msg(msg, now)
             return
         with self._lock:
-            if isinstance(msg, P.AckMsg):
+            if isinstance(msg, proto.AckMsg):
                 self._fw_fill = msg.fill
-                if msg.acked_type == P.SEGMENT:
+                if msg.acked_type == proto.SEGMENT:
                     for sid in [i for i in self._inflight if i <= msg.seg_id]:
                         del self._inflight[sid]
                         self.stats.segments_acked += 1
@@ -452,15 +452,15 @@ class KatanaLink:
                     del self._pending[frame.seq]
                     cmd.ok, cmd.message = True, "ok"
                     cmd.done.set()
-            elif isinstance(msg, P.NakMsg):
+            elif isinstance(msg, proto.NakMsg):
                 self._on_nak(frame, msg, now)
 
-    def _on_nak(self, frame: P.Frame, msg: P.NakMsg, now: float) -> None:
+    def _on_nak(self, frame: proto.Frame, msg: proto.NakMsg, now: float) -> None:
         self.stats.naks[msg.error] = self.stats.naks.get(msg.error, 0) + 1
         self._fw_fill = msg.fill
-        if msg.nak_type != P.SEGMENT:
+        if msg.nak_type != proto.SEGMENT:
             cmd = self._pending.get(frame.seq)
-            if msg.error in (P.E_CRC, P.E_LENGTH) or cmd is None:
+            if msg.error in (proto.E_CRC, proto.E_LENGTH) or cmd is None:
                 for seg in self._inflight.values():  # hint: something got corrupted, resend soon
                     seg.sent_at = min(seg.sent_at, now - self.reply_timeout_s * 0.75)
                 return
@@ -469,7 +469,7 @@ class KatanaLink:
                 cmd.ok, cmd.message = False, msg.reason
                 cmd.done.set()
             return
-        if msg.error == P.E_SEQUENCE:
+        if msg.error == proto.E_SEQUENCE:
             expected = msg.seg_id
             for sid in [i for i in self._inflight if i < expected]:
                 del self._inflight[sid]
@@ -480,7 +480,7 @@ class KatanaLink:
                     if seg.seg_id >= expected:
                         self._resend(seg, now)
             return
-        if msg.error in (P.E_BUFFER_FULL, P.E_LENGTH, P.E_CRC, P.E_UNKNOWN_TYPE):
+        if msg.error in (proto.E_BUFFER_FULL, proto.E_LENGTH, proto.E_CRC, proto.E_UNKNOWN_TYPE):
             return  # the timeout retransmits it
         if msg.seg_id not in self._inflight:
             return  # a late answer about a segment we already dropped
@@ -489,7 +489,7 @@ class KatanaLink:
         self._inflight.clear()
         self._deferred_faults.append(reason)  # reported outside the lock (callbacks take their own locks)
 
-    def _on_state_msg(self, msg: P.StateMsg, now: float) -> None:
+    def _on_state_msg(self, msg: proto.StateMsg, now: float) -> None:
         self.stats.states += 1
         self._fw_fill = msg.fill
         state = FirmwareState(

@@ -91,8 +91,13 @@ ST_MOVING = 1
 ST_UNDERRUN = 2
 ST_STOPPED = 3
 ST_LINK_LOST = 4
-STATUS_NAMES = {ST_IDLE: "idle", ST_MOVING: "moving", ST_UNDERRUN: "underrun", ST_STOPPED: "stopped",
-                ST_LINK_LOST: "link lost"}
+STATUS_NAMES = {
+    ST_IDLE: "idle",
+    ST_MOVING: "moving",
+    ST_UNDERRUN: "underrun",
+    ST_STOPPED: "stopped",
+    ST_LINK_LOST: "link lost",
+}
 # Motor status bits
 MOTOR_MOVING = 0x01
 MOTOR_AT_LIMIT = 0x02
@@ -373,4 +378,3 @@ def decode_reply(frame: Frame) -> HelloReplyMsg | AckMsg | NakMsg | StateMsg:
     if decoder is None:
         raise ProtocolError(f"unknown firmware message type 0x{frame.type:02x}")
     return decoder(frame.payload)
-

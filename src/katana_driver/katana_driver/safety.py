@@ -53,9 +53,7 @@ def check_trajectory(
     if t.ndim != 1 or t.shape[0] < 2:
         raise TrajectoryRejectedError("trajectory needs at least two waypoints")
     if p.shape != (t.shape[0], n) or v.shape != p.shape:
-        raise TrajectoryRejectedError(
-            f"positions {p.shape} and velocities {v.shape} must both be ({t.shape[0]}, {n})"
-        )
+        raise TrajectoryRejectedError(f"positions {p.shape} and velocities {v.shape} must both be ({t.shape[0]}, {n})")
     for label, arr in (("time", t), ("position", p), ("velocity", v)):
         if not np.all(np.isfinite(arr)):
             raise TrajectoryRejectedError(f"trajectory has a non-finite {label}")

@@ -29,10 +29,10 @@ from typing import Protocol
 
 import numpy as np
 
-from katana_driver import protocol as P
+from katana_driver import protocol as proto
 
-TICK_S = P.TICK_S
-N_JOINTS = P.N_JOINTS
+TICK_S = proto.TICK_S
+N_JOINTS = proto.N_JOINTS
 
 
 # ------------------------------------------------------------------ joint backends
@@ -56,7 +56,7 @@ class IdealJointBackend:
             raise ValueError(f"initial_positions must have shape ({N_JOINTS},), got {q.shape}")
         if time_constant_s <= 0:
             raise ValueError("time_constant_s must be positive")
-        self._q = np.clip(q, P.POSITION_LOWER, P.POSITION_UPPER)
+        self._q = np.clip(q, proto.POSITION_LOWER, proto.POSITION_UPPER)
         self._target = self._q.copy()
         self._velocity = np.zeros(N_JOINTS)
         self.time_constant_s = float(time_constant_s)
@@ -75,9 +75,9 @@ class IdealJointBackend:
         with self._lock:
             error = self._target - self._q
             q_new = self._target + self._velocity * dt - error * np.exp(-dt / self.time_constant_s)
-            max_step = P.VELOCITY_LIMIT * 1.2 * dt
+            max_step = proto.VELOCITY_LIMIT * 1.2 * dt
             q_new = self._q + np.clip(q_new - self._q, -max_step, max_step)
-            self._q = np.clip(q_new, P.POSITION_LOWER, P.POSITION_UPPER)
+            self._q = np.clip(q_new, proto.POSITION_LOWER, proto.POSITION_UPPER)
             self._target = self._target + self._velocity * dt
 
 
@@ -382,10 +382,10 @@ class FirmwareEmulator:
         self.backend = backend
         self.capacity = buffer_capacity
         self.watchdog_s = watchdog_s
-        self.decoder = P.StreamDecoder()
+        self.decoder = proto.StreamDecoder()
         q0 = backend.joint_positions() if initial_positions is None else np.asarray(initial_positions, float)
-        q0 = np.clip(q0, P.POSITION_LOWER, P.POSITION_UPPER)
-        self._hold = P.angles_to_counts(q0)
+        q0 = np.clip(q0, proto.POSITION_LOWER, proto.POSITION_UPPER)
+        self._hold = proto.angles_to_counts(q0)
         self._setpoint = self._hold.copy()
         self._setpoint_vel = np.zeros(N_JOINTS)  # counts per tick
         self._at_limit = np.zeros(N_JOINTS, dtype=bool)
@@ -393,7 +393,7 @@ class FirmwareEmulator:
         self._current: _Segment | None = None
         self._elapsed = 0
         self._last_done: _Segment | None = None
-        self._status = P.ST_IDLE
+        self._status = proto.ST_IDLE
         self._expected = 0
         self._tick_count = 0
         self._t_last: float | None = None
@@ -416,10 +416,10 @@ class FirmwareEmulator:
         return self._status
 
     def encoder_counts(self) -> np.ndarray:
-        return np.rint(P.angles_to_counts(self.backend.joint_positions())).astype(np.int64)
+        return np.rint(proto.angles_to_counts(self.backend.joint_positions())).astype(np.int64)
 
     def setpoint_positions(self) -> np.ndarray:
-        return P.counts_to_angles(self._setpoint)
+        return proto.counts_to_angles(self._setpoint)
 
     def poll(self) -> None:
         """Read pending bytes, answer every complete frame."""
@@ -431,7 +431,7 @@ class FirmwareEmulator:
                 frames = self.decoder.feed(data)
                 if self.decoder.crc_error_pending:
                     self.decoder.crc_error_pending = False
-                    self._nak(0, 0, P.E_CRC, 0)
+                    self._nak(0, 0, proto.E_CRC, 0)
                 for frame in frames:
                     self._rx_seen = True
                     self._handle(frame)
@@ -452,12 +452,12 @@ class FirmwareEmulator:
                 self._last_rx_s = now_s
             if (
                 self.watchdog_s is not None
-                and self._status in (P.ST_MOVING, P.ST_UNDERRUN)
+                and self._status in (proto.ST_MOVING, proto.ST_UNDERRUN)
                 and now_s - self._last_rx_s > self.watchdog_s
             ):
-                self._freeze(P.ST_LINK_LOST)
-            q = P.counts_to_angles(self._setpoint)
-            v = self._setpoint_vel / P.COUNTS_PER_RAD / TICK_S
+                self._freeze(proto.ST_LINK_LOST)
+            q = proto.counts_to_angles(self._setpoint)
+            v = self._setpoint_vel / proto.COUNTS_PER_RAD / TICK_S
             self.backend.set_joint_targets(q, v)
             if self.first_motion_s is None and np.any(self.encoder_counts() != self._initial_encoders):
                 self.first_motion_s = time.monotonic()
@@ -466,7 +466,7 @@ class FirmwareEmulator:
         """Pull the cable: the transport closes and the arm freezes where it is (status link lost)."""
         with self._lock:
             self.transport.unplug()
-            self._freeze(P.ST_LINK_LOST)
+            self._freeze(proto.ST_LINK_LOST)
 
     def replug(self) -> None:
         with self._lock:
@@ -482,7 +482,8 @@ class FirmwareEmulator:
     # ---------------------------------------------------------- execution
     def _advance_one(self) -> None:
         self._tick_count += 1
-        if self._current is None and self._queue and self._status in (P.ST_IDLE, P.ST_UNDERRUN, P.ST_MOVING):
+        runnable = self._status in (proto.ST_IDLE, proto.ST_UNDERRUN, proto.ST_MOVING)
+        if self._current is None and self._queue and runnable:
             self._start_next()
         if self._current is None:
             self._setpoint_vel = np.zeros(N_JOINTS)
@@ -498,24 +499,24 @@ class FirmwareEmulator:
             if self._queue:
                 self._start_next()
             else:
-                last = bool(self._current.flags & P.FLAG_LAST)
+                last = bool(self._current.flags & proto.FLAG_LAST)
                 self._current = None
                 self._setpoint_vel = np.zeros(N_JOINTS)
-                self._status = P.ST_IDLE if last else P.ST_UNDERRUN
+                self._status = proto.ST_IDLE if last else proto.ST_UNDERRUN
                 if not last:
                     self.underruns += 1
 
     def _start_next(self) -> None:
         self._current = self._queue.popleft()
         self._elapsed = 0
-        self._status = P.ST_MOVING
+        self._status = proto.ST_MOVING
         self.executed_ids.append(self._current.seg_id)
 
     def _set_setpoint(self, counts: np.ndarray) -> None:
-        q = P.counts_to_angles(counts)
-        clipped = np.clip(q, P.POSITION_LOWER, P.POSITION_UPPER)
+        q = proto.counts_to_angles(counts)
+        clipped = np.clip(q, proto.POSITION_LOWER, proto.POSITION_UPPER)
         self._at_limit = clipped != q
-        self._setpoint = P.angles_to_counts(clipped) if self._at_limit.any() else np.asarray(counts, float)
+        self._setpoint = proto.angles_to_counts(clipped) if self._at_limit.any() else np.asarray(counts, float)
 
     def _freeze(self, status: int) -> None:
         self._hold = self._setpoint.copy()
@@ -528,29 +529,29 @@ class FirmwareEmulator:
 
     # ---------------------------------------------------------- messages
     def _send(self, seq: int, msg_type: int, payload: bytes) -> None:
-        self.transport.write(P.encode_frame(seq, msg_type, payload))
+        self.transport.write(proto.encode_frame(seq, msg_type, payload))
 
     def _ack(self, seq: int, acked_type: int, seg_id: int = 0) -> None:
-        self._send(seq, P.ACK, P.AckMsg(acked_type, seg_id, len(self._queue), self.capacity).encode_payload())
+        self._send(seq, proto.ACK, proto.AckMsg(acked_type, seg_id, len(self._queue), self.capacity).encode_payload())
 
     def _nak(self, seq: int, nak_type: int, error: int, seg_id: int) -> None:
         self.naks_sent[error] = self.naks_sent.get(error, 0) + 1
-        self._send(seq, P.NAK, P.NakMsg(nak_type, error, seg_id, len(self._queue)).encode_payload())
+        self._send(seq, proto.NAK, proto.NakMsg(nak_type, error, seg_id, len(self._queue)).encode_payload())
 
-    def _state_msg(self) -> P.StateMsg:
+    def _state_msg(self) -> proto.StateMsg:
         seg = self._current or self._last_done
         if self._current is not None:
             exec_id, elapsed = self._current.seg_id, self._elapsed
         elif seg is not None:
             exec_id, elapsed = seg.seg_id, seg.duration
         else:
-            exec_id, elapsed = P.NO_SEGMENT, 0
+            exec_id, elapsed = proto.NO_SEGMENT, 0
         encoders = self.encoder_counts()
         flags = np.zeros(N_JOINTS, dtype=np.int64)
-        flags |= np.where(np.abs(self._setpoint_vel) > 1e-9, P.MOTOR_MOVING, 0)
-        flags |= np.where(self._at_limit, P.MOTOR_AT_LIMIT, 0)
-        flags |= np.where(np.abs(encoders - self._setpoint) > 200, P.MOTOR_TRACKING, 0)
-        return P.StateMsg(
+        flags |= np.where(np.abs(self._setpoint_vel) > 1e-9, proto.MOTOR_MOVING, 0)
+        flags |= np.where(self._at_limit, proto.MOTOR_AT_LIMIT, 0)
+        flags |= np.where(np.abs(encoders - self._setpoint) > 200, proto.MOTOR_TRACKING, 0)
+        return proto.StateMsg(
             tick=self._tick_count,
             status=self._status,
             exec_seg_id=exec_id,
@@ -562,103 +563,103 @@ class FirmwareEmulator:
             motor_flags=flags,
         )
 
-    def _handle(self, frame: P.Frame) -> None:
+    def _handle(self, frame: proto.Frame) -> None:
         t = frame.type
         try:
-            if t == P.HELLO:
+            if t == proto.HELLO:
                 if len(frame.payload) != 1:
-                    raise P.ProtocolError("HELLO payload must be 1 byte")
-                if frame.payload[0] != P.PROTOCOL_VERSION:
-                    self._nak(frame.seq, t, P.E_VERSION, 0)
+                    raise proto.ProtocolError("HELLO payload must be 1 byte")
+                if frame.payload[0] != proto.PROTOCOL_VERSION:
+                    self._nak(frame.seq, t, proto.E_VERSION, 0)
                     return
-                reply = P.HelloReplyMsg(P.PROTOCOL_VERSION, N_JOINTS, self.capacity, 10, self._expected)
-                self._send(frame.seq, P.HELLO_REPLY, reply.encode_payload())
-            elif t == P.GET_STATE:
+                reply = proto.HelloReplyMsg(proto.PROTOCOL_VERSION, N_JOINTS, self.capacity, 10, self._expected)
+                self._send(frame.seq, proto.HELLO_REPLY, reply.encode_payload())
+            elif t == proto.GET_STATE:
                 if frame.payload:
-                    raise P.ProtocolError("GET_STATE has no payload")
-                self._send(frame.seq, P.STATE, self._state_msg().encode_payload())
-            elif t == P.STOP:
+                    raise proto.ProtocolError("GET_STATE has no payload")
+                self._send(frame.seq, proto.STATE, self._state_msg().encode_payload())
+            elif t == proto.STOP:
                 if frame.payload:
-                    raise P.ProtocolError("STOP has no payload")
-                if self._status != P.ST_STOPPED:
-                    self._freeze(P.ST_STOPPED)
+                    raise proto.ProtocolError("STOP has no payload")
+                if self._status != proto.ST_STOPPED:
+                    self._freeze(proto.ST_STOPPED)
                 self._ack(frame.seq, t)
-            elif t == P.CLEAR:
-                next_id = P.decode_clear(frame.payload)
-                self._freeze(P.ST_IDLE)
+            elif t == proto.CLEAR:
+                next_id = proto.decode_clear(frame.payload)
+                self._freeze(proto.ST_IDLE)
                 self._expected = next_id
                 self._ack(frame.seq, t, next_id)
-            elif t == P.SEGMENT:
-                self._handle_segment(frame.seq, P.SegmentMsg.decode_payload(frame.payload))
+            elif t == proto.SEGMENT:
+                self._handle_segment(frame.seq, proto.SegmentMsg.decode_payload(frame.payload))
             else:
-                self._nak(frame.seq, t, P.E_UNKNOWN_TYPE, 0)
-        except P.ProtocolError:
-            self._nak(frame.seq, t, P.E_LENGTH, 0)
+                self._nak(frame.seq, t, proto.E_UNKNOWN_TYPE, 0)
+        except proto.ProtocolError:
+            self._nak(frame.seq, t, proto.E_LENGTH, 0)
 
-    def _handle_segment(self, seq: int, msg: P.SegmentMsg) -> None:
+    def _handle_segment(self, seq: int, msg: proto.SegmentMsg) -> None:
         sid = msg.seg_id
         if sid < self._expected:  # a retransmission of a segment we have: acknowledge, do not queue again
             self.duplicates += 1
-            self._ack(seq, P.SEGMENT, sid)
+            self._ack(seq, proto.SEGMENT, sid)
             return
-        if self._status in (P.ST_STOPPED, P.ST_LINK_LOST):
-            self._nak(seq, P.SEGMENT, P.E_STOPPED, sid)
+        if self._status in (proto.ST_STOPPED, proto.ST_LINK_LOST):
+            self._nak(seq, proto.SEGMENT, proto.E_STOPPED, sid)
             return
-        replace = bool(msg.flags & P.FLAG_REPLACE)
+        replace = bool(msg.flags & proto.FLAG_REPLACE)
         if sid > self._expected and not replace:
-            self._nak(seq, P.SEGMENT, P.E_SEQUENCE, self._expected)
+            self._nak(seq, proto.SEGMENT, proto.E_SEQUENCE, self._expected)
             return
         if msg.duration_ticks < 1:
-            self._nak(seq, P.SEGMENT, P.E_DURATION, sid)
+            self._nak(seq, proto.SEGMENT, proto.E_DURATION, sid)
             return
         seg = _Segment(sid, msg.duration_ticks, np.asarray(msg.coeffs, float), msg.flags)
         if not self._within_limits(seg):
-            self._nak(seq, P.SEGMENT, P.E_LIMIT, sid)
+            self._nak(seq, proto.SEGMENT, proto.E_LIMIT, sid)
             return
         start = seg.coeffs[:, 0]
         if replace:
             chain = ([self._current] if self._current is not None else []) + list(self._queue)
             ids = [s.seg_id for s in chain]
             if msg.after_id not in ids:
-                self._nak(seq, P.SEGMENT, P.E_TOO_LATE, sid)
+                self._nak(seq, proto.SEGMENT, proto.E_TOO_LATE, sid)
                 return
             anchor = chain[ids.index(msg.after_id)]
             if np.any(np.abs(start - anchor.end()) > self.continuity_tolerance_counts):
-                self._nak(seq, P.SEGMENT, P.E_DISCONTINUITY, sid)
+                self._nak(seq, proto.SEGMENT, proto.E_DISCONTINUITY, sid)
                 return
             while self._queue and self._queue[-1].seg_id != msg.after_id:
                 self._queue.pop()
-        elif msg.flags & P.FLAG_FIRST:
+        elif msg.flags & proto.FLAG_FIRST:
             if self._current is not None or self._queue:
-                self._nak(seq, P.SEGMENT, P.E_DISCONTINUITY, sid)
+                self._nak(seq, proto.SEGMENT, proto.E_DISCONTINUITY, sid)
                 return
-            gap = np.abs(P.counts_to_angles(start) - P.counts_to_angles(self._hold))
+            gap = np.abs(proto.counts_to_angles(start) - proto.counts_to_angles(self._hold))
             if np.any(gap > self.start_tolerance_rad):
-                self._nak(seq, P.SEGMENT, P.E_DISCONTINUITY, sid)
+                self._nak(seq, proto.SEGMENT, proto.E_DISCONTINUITY, sid)
                 return
         else:
             previous = self._queue[-1] if self._queue else self._current
             end = previous.end() if previous is not None else self._hold
             if np.any(np.abs(start - end) > self.continuity_tolerance_counts):
-                self._nak(seq, P.SEGMENT, P.E_DISCONTINUITY, sid)
+                self._nak(seq, proto.SEGMENT, proto.E_DISCONTINUITY, sid)
                 return
         if len(self._queue) >= self.capacity:
-            self._nak(seq, P.SEGMENT, P.E_BUFFER_FULL, sid)
+            self._nak(seq, proto.SEGMENT, proto.E_BUFFER_FULL, sid)
             return
         self._queue.append(seg)
         self._expected = sid + 1
         self.accepted_ids.append(sid)
-        self._ack(seq, P.SEGMENT, sid)
+        self._ack(seq, proto.SEGMENT, sid)
 
     def _within_limits(self, seg: _Segment) -> bool:
         k = np.arange(seg.duration + 1, dtype=float)[:, None]
         a = seg.coeffs[None]
         pos = a[..., 0] + k * (a[..., 1] + k * (a[..., 2] + k * a[..., 3]))
-        vel = (a[..., 1] + k * (2 * a[..., 2] + 3 * k * a[..., 3])) / P.COUNTS_PER_RAD / TICK_S
-        q = P.counts_to_angles(pos)
+        vel = (a[..., 1] + k * (2 * a[..., 2] + 3 * k * a[..., 3])) / proto.COUNTS_PER_RAD / TICK_S
+        q = proto.counts_to_angles(pos)
         m = self.position_margin_rad
-        ok_pos = np.all(q >= P.POSITION_LOWER - m) and np.all(q <= P.POSITION_UPPER + m)
-        ok_vel = np.all(np.abs(vel) <= P.VELOCITY_LIMIT * self.velocity_margin)
+        ok_pos = np.all(q >= proto.POSITION_LOWER - m) and np.all(q <= proto.POSITION_UPPER + m)
+        ok_vel = np.all(np.abs(vel) <= proto.VELOCITY_LIMIT * self.velocity_margin)
         return bool(ok_pos and ok_vel and np.all(np.isfinite(pos)))
 
 
