@@ -140,3 +140,26 @@ def test_run_finds_installed_executable(ros_env):
     )
     assert result.returncode == 0, result.stderr
     assert "launch" in result.stdout and "bench" in result.stdout
+
+
+def test_oneshot_task_may_finish(tmp_path, ros_env):
+    path = tmp_path / "oneshot.yaml"
+    path.write_text(
+        f"""
+nodes:
+  - name: server
+    command: [{sys.executable}, {SUPPORT / "shape_echo_server.py"}]
+    ready_pattern: ready
+  - name: task
+    command: [{sys.executable}, -c, "print('task done')"]
+    oneshot: true
+  - name: failing
+    command: [{sys.executable}, -c, "import time, sys; time.sleep(3); sys.exit(4)"]
+    oneshot: true
+"""
+    )
+    proc = start_launch(path, ros_env)
+    out, _ = proc.communicate(timeout=60)
+    assert "[launch] task finished" in out
+    assert "failing exited with code 4" in out
+    assert proc.returncode == 1

@@ -15,6 +15,7 @@ Launch file (YAML):
         arguments: []                # before --ros-args
         env: {KEY: value}
         ready_pattern: "ready"       # optional: line the launcher waits for before the next node
+        oneshot: false               # true: a task expected to exit (exit 0 is fine, non-zero stops all)
 
 Every node runs in its own process group; Ctrl-C, SIGTERM or the exit of any node stops all
 of them (SIGINT, then SIGTERM, then SIGKILL) and the launcher exits non-zero if a node ended
@@ -50,6 +51,7 @@ class NodeSpec:
     argv: list[str]
     env: dict[str, str] = field(default_factory=dict)
     ready_pattern: str | None = None
+    oneshot: bool = False
 
 
 def ament_prefixes() -> list[Path]:
@@ -138,6 +140,7 @@ def load_launch_file(path: str | os.PathLike) -> list[NodeSpec]:
             "arguments",
             "env",
             "ready_pattern",
+            "oneshot",
         }
         if unknown:
             raise LaunchError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
@@ -169,7 +172,15 @@ def load_launch_file(path: str | os.PathLike) -> list[NodeSpec]:
         if ros_args:
             argv += ["--ros-args", *ros_args]
         env = {str(k): str(v) for k, v in (entry.get("env") or {}).items()}
-        specs.append(NodeSpec(name=name, argv=argv, env=env, ready_pattern=entry.get("ready_pattern")))
+        specs.append(
+            NodeSpec(
+                name=name,
+                argv=argv,
+                env=env,
+                ready_pattern=entry.get("ready_pattern"),
+                oneshot=bool(entry.get("oneshot", False)),
+            )
+        )
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise LaunchError(f"{path}: node names must be unique, got {names}")
@@ -187,6 +198,7 @@ class Launcher:
         self._selector = selectors.DefaultSelector()
         self._buffers: dict[str, bytes] = {}
         self._stop_requested = False
+        self._finished: set[str] = set()
 
     def _print(self, name: str, line: str) -> None:
         self.out.write(f"[{name}] {line}\n")
@@ -247,6 +259,24 @@ class Launcher:
                 self._selector.unregister(key.fileobj)
         return lines
 
+    def check(self, timeout: float = 0.0) -> list[tuple[str, int]]:
+        """Forward pending output and return the nodes that ended on their own (name, exit code).
+
+        A oneshot task that exits 0 is marked finished and not reported.
+        """
+        self._pump(timeout)
+        died = []
+        for spec in self.specs:
+            proc = self.processes.get(spec.name)
+            if proc is None or spec.name in self._finished or proc.poll() is None:
+                continue
+            if spec.oneshot and proc.returncode == 0:
+                self._finished.add(spec.name)
+                self._print("launch", f"{spec.name} finished")
+                continue
+            died.append((spec.name, proc.returncode))
+        return died
+
     def wait(self) -> int:
         """Run until Ctrl-C/SIGTERM or until a node exits; returns the launcher's exit code."""
         died: list[tuple[str, int]] = []
@@ -258,8 +288,7 @@ class Launcher:
         old_term = signal.signal(signal.SIGTERM, request_stop)
         try:
             while not self._stop_requested:
-                self._pump(0.1)
-                died = [(n, p.returncode) for n, p in self.processes.items() if p.poll() is not None]
+                died = self.check(0.1)
                 if died:
                     for name, code in died:
                         self._print("launch", f"{name} exited with code {code}; stopping the others")
