@@ -117,9 +117,12 @@ def fit_pose(
     normals: Array,
     iterations: int = 5,
     min_scale: float = 0.6,
+    basis: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """Robust Gauss-Newton on se(3) of point-to-line distances.
 
+    basis: optional (6, k) matrix; the update is restricted to twists basis @ a (camera frame),
+    e.g. motions on the table plane for an object at rest.
     Returns (camera_from_body, residuals (N,) at the result, weights (N,)).
     """
     pose = camera_from_body.copy()
@@ -144,11 +147,16 @@ def fit_pose(
         jx = np.column_stack([a, b, c])  # (N, 3)
         jw = np.cross(xc, jx)  # n^T J_pi (-[X]x) = (X x jx)^T
         jac = np.column_stack([jx, jw])
+        if basis is not None:
+            jac = jac @ basis
         jw_jac = jac * weights[:, None]
         h = jac.T @ jw_jac
         g = jw_jac.T @ residuals
-        h += np.eye(6) * (1e-9 + 1e-6 * np.trace(h) / 6.0)
+        dim = h.shape[0]
+        h += np.eye(dim) * (1e-9 + 1e-6 * np.trace(h) / dim)
         delta = -np.linalg.solve(h, g)
+        if basis is not None:
+            delta = basis @ delta
         pose = se3_exp(delta) @ pose
         if np.linalg.norm(delta[:3]) < 1e-6 and np.linalg.norm(delta[3:]) < 1e-5:
             break

@@ -159,12 +159,30 @@ class RestingPoseSearch:
         if self.tracker is None:
             return chosen[0], cands[0][0]
         best = None
-        radii = (0.05, *self.tracker.settings.radii)
+        radii = (0.05, 0.035, *self.tracker.settings.radii)
         for pose in chosen:
-            refined, conf = self.tracker.refine(image, pose, radii=radii)
+            refined, conf = self.tracker.refine(image, pose, radii=radii, planar_rounds=len(radii))
             if best is None or conf > best[1]:
                 best = (refined, conf)
-        return best
+        return self._disambiguate(image, *best, radii)
+
+    def _disambiguate(self, image: np.ndarray, pose: Array, conf: float, radii) -> tuple[Array, float]:
+        """Among the object's look-alike poses (body symmetries up to the plate thickness), keep
+        the one whose edges fit best: the best confidence, then the smallest mean edge distance."""
+        symmetries = getattr(self.tracker, "symmetries", [])
+        if len(symmetries) < 2:
+            return pose, conf
+        options = []
+        for s in symmetries:
+            p, c = (
+                (pose, conf)
+                if s is symmetries[0]
+                else self.tracker.refine(image, pose @ s, radii=radii[-3:], planar_rounds=3)
+            )
+            c2, mean = self.tracker.score(image, self.tracker.camera_from_world @ p, with_residual=True)
+            options.append((round(c2, 2), -mean, p, c))
+        options.sort(key=lambda o: (o[0], o[1]), reverse=True)
+        return options[0][2], options[0][3]
 
 
 def _close(a: Array, b: Array, distance: float = 0.01, angle: float = math.radians(20)) -> bool:

@@ -25,7 +25,7 @@ import numpy as np
 
 from object_tracker.edges import fit_pose, prepare_image, project_samples, search_edges
 from object_tracker.model import Camera, EdgeModel, body_symmetries
-from pushcell_common.rigid_body import Array, se3_exp, se3_log, transform_inverse
+from pushcell_common.rigid_body import Array, adjoint, se3_exp, se3_log, transform_inverse
 from pushcell_common.shapes import ObjectShape
 
 PriorFunction = Callable[[Array, float], Array]
@@ -75,6 +75,10 @@ class EdgeTracker:
         self.settings = settings or TrackerSettings()
         self.model = EdgeModel(shape, spacing=self.settings.sample_spacing)
         self.symmetries = body_symmetries(shape)
+        # Table-plane twists (world v_x, v_y, omega_z about the world origin) in camera coordinates.
+        world_basis = np.zeros((6, 3))
+        world_basis[0, 0] = world_basis[1, 1] = world_basis[5, 2] = 1.0
+        self._planar_basis = adjoint(self.camera_from_world) @ world_basis
         self.prior = prior
         self.pose: Array | None = None  # body in world
         self._previous: Array | None = None
@@ -191,11 +195,21 @@ class EdgeTracker:
 
     # Edge fitting.
 
-    def refine(self, image: np.ndarray, world_from_body: Array, radii: tuple[float, ...] | None = None):
-        """Coarse-to-fine moving-edges refinement of a world pose; returns (pose, confidence)."""
+    def refine(
+        self,
+        image: np.ndarray,
+        world_from_body: Array,
+        radii: tuple[float, ...] | None = None,
+        planar_rounds: int = 0,
+    ):
+        """Coarse-to-fine moving-edges refinement of a world pose; returns (pose, confidence).
+
+        planar_rounds: the first rounds move the object only on the table (x, y, yaw), for an
+        object at rest (initialisation), which removes the depth ambiguity of a single view.
+        """
         s = self.settings
         pose_c = self.camera_from_world @ world_from_body
-        for r in radii or s.radii:
+        for round_index, r in enumerate(radii or s.radii):
             radius = max(2, round(r * self.camera.width))
             proj = project_samples(self.model, self.camera, pose_c)
             if len(proj.index) < 8:
@@ -211,20 +225,26 @@ class EdgeTracker:
                 targets,
                 proj.normals[valid],
                 iterations=s.iterations,
+                basis=self._planar_basis if round_index < planar_rounds else None,
             )
         conf = self.score(image, pose_c)
         return self.world_from_camera @ pose_c, conf
 
-    def score(self, image: np.ndarray, camera_from_body: Array) -> float:
-        """Fraction of visible edge samples with an image edge within inlier_px of the projection."""
+    def score(self, image: np.ndarray, camera_from_body: Array, with_residual: bool = False):
+        """Fraction of visible edge samples with an image edge within inlier_px of the projection
+        (and, with_residual, the mean distance in px of those edges)."""
         proj = project_samples(self.model, self.camera, camera_from_body)
         total = len(self.model.visible(camera_from_body))
         if total == 0:
-            return 0.0
+            return (0.0, np.inf) if with_residual else 0.0
         radius = max(2, int(np.ceil(self.settings.inlier_px)) + 1)
         offsets, valid, _ = search_edges(image, proj.pixels, proj.normals, radius, self.settings.gradient_threshold)
         inliers = valid & (np.abs(offsets) <= self.settings.inlier_px)
-        return float(inliers.sum()) / float(total)
+        conf = float(inliers.sum()) / float(total)
+        if not with_residual:
+            return conf
+        mean = float(np.abs(offsets[inliers]).mean()) if inliers.any() else np.inf
+        return conf, mean
 
 
 def _rotation_distance(a: Array, b: Array) -> float:
