@@ -163,3 +163,35 @@ nodes:
     assert "[launch] task finished" in out
     assert "failing exited with code 4" in out
     assert proc.returncode == 1
+
+
+def test_health_check_waits_for_service(tmp_path, ros_env):
+    path = tmp_path / "health.yaml"
+    path.write_text(
+        f"""
+nodes:
+  - name: server
+    command: [{sys.executable}, {SUPPORT / "shape_echo_server.py"}]
+  - name: health
+    command: [{sys.executable}, -m, pushcell_common.cli, health, --services, /spawn_object, --timeout, "30"]
+    oneshot: true
+"""
+    )
+    proc = start_launch(path, ros_env)
+    try:
+        lines = read_until(proc, "[health] cell ready")
+        assert any("health finished" in line for line in read_until(proc, "health finished"))
+        assert lines
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+    assert proc.returncode == 0
+    missing = subprocess.run(
+        [*PUSHCELL, "health", "--services", "/nope", "--topics", "/nothing", "--timeout", "1"],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert missing.returncode == 1
+    assert "service /nope" in missing.stderr and "topic /nothing" in missing.stderr

@@ -25,6 +25,7 @@ setup(
             "demo = pushcell_bringup.demo:register",
             "record = pushcell_bringup.recording:register_record",
             "replay = pushcell_bringup.recording:register_replay",
+            "health = pushcell_bringup.health:register",
         ],
         "pushcell.benchmarks": [],
     },
