@@ -16,8 +16,8 @@ setup(
     description="Katana 6M180 driver: cubic trajectory segments streamed to the firmware over a serial link.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": ["katana_driver_node = katana_driver.driver_node:main"],
         "pushcell.commands": [],
-        "pushcell.benchmarks": [],
+        "pushcell.benchmarks": ["driver = katana_driver.bench:main"],
     },
 )

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import select
 import signal
@@ -760,7 +761,18 @@ def main(argv: list[str] | None = None) -> int:
     while not stop.is_set():
         stop.wait(0.2)
     runner.stop()
-    runner.emulator.transport.close()
+    emu = runner.emulator
+    stats = {
+        "executed_ids": emu.executed_ids,
+        "accepted_ids": emu.accepted_ids,
+        "duplicates_received": emu.duplicates,
+        "naks_sent": {proto.ERROR_NAMES.get(k, str(k)): v for k, v in emu.naks_sent.items()},
+        "underruns": emu.underruns,
+        "corrupted_bytes": emu.transport.corrupted,
+        "dropped_bytes": emu.transport.dropped,
+    }
+    print("STATS " + json.dumps(stats), flush=True)
+    emu.transport.close()
     return 0
 
 
