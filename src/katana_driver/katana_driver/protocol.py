@@ -150,12 +150,13 @@ class StreamDecoder:
 
     Bytes before a start marker are skipped; a frame with a bad CRC or an oversize length is
     dropped by advancing one byte past its start marker (a true frame hidden inside it is still
-    found). Never raises on input bytes.
+    found). While a frame is incomplete, a complete CRC-valid frame that starts later in the
+    buffer is taken and the bytes before it dropped, so a false start marker with a large length
+    cannot stall the stream. Never raises on input bytes.
     """
 
-    def __init__(self, max_buffer: int = 4096) -> None:
+    def __init__(self) -> None:
         self._buf = bytearray()
-        self._max_buffer = max_buffer
         self.stats = DecoderStats()
         self.crc_error_pending = False  # set when a CRC error happened since the caller last cleared it
 
@@ -183,9 +184,14 @@ class StreamDecoder:
                 continue
             total = HEADER_LEN + length + CRC_LEN
             if len(buf) < total:
-                if len(buf) > self._max_buffer:
-                    del buf[:1]
-                break
+                # Incomplete: maybe a false start marker with a large length. A complete frame with a
+                # valid CRC starting later in the buffer wins (look-ahead resync), else wait for bytes.
+                later = self._later_valid_frame(buf)
+                if later < 0:
+                    break
+                self.stats.garbage_bytes += later
+                del buf[:later]
+                continue
             body = bytes(buf[2 : HEADER_LEN + length])
             (crc,) = struct.unpack_from("<H", buf, HEADER_LEN + length)
             if crc != crc16(body):
@@ -198,6 +204,20 @@ class StreamDecoder:
             self.stats.frames += 1
             del buf[:total]
         return frames
+
+    @staticmethod
+    def _later_valid_frame(buf: bytearray) -> int:
+        pos = buf.find(SOF, 1)
+        while pos >= 0:
+            if len(buf) - pos >= HEADER_LEN:
+                length = buf[pos + 2]
+                end = pos + HEADER_LEN + length + CRC_LEN
+                if length <= MAX_PAYLOAD and end <= len(buf):
+                    body = bytes(buf[pos + 2 : pos + HEADER_LEN + length])
+                    if struct.unpack_from("<H", buf, pos + HEADER_LEN + length)[0] == crc16(body):
+                        return pos
+            pos = buf.find(SOF, pos + 1)
+        return -1
 
     def reset(self) -> None:
         self._buf.clear()

@@ -376,6 +376,7 @@ class FirmwareEmulator:
         buffer_capacity: int = 16,
         initial_positions: np.ndarray | None = None,
         watchdog_s: float | None = 0.5,
+        record_trace: bool = False,
     ) -> None:
         if not 1 <= buffer_capacity <= 255:
             raise ValueError("buffer_capacity must be 1..255")
@@ -394,6 +395,7 @@ class FirmwareEmulator:
         self._current: _Segment | None = None
         self._elapsed = 0
         self._last_done: _Segment | None = None
+        self._last_done_elapsed = 0
         self._status = proto.ST_IDLE
         self._expected = 0
         self._tick_count = 0
@@ -408,6 +410,9 @@ class FirmwareEmulator:
         self.naks_sent: dict[int, int] = {}
         self.underruns = 0
         self.first_motion_s: float | None = None  # wall-clock time of the first encoder change
+        self.frames_received: dict[int, int] = {}  # per message type
+        # (tick, status, setpoint counts) of every quantum while record_trace
+        self.trace: list[tuple[int, int, np.ndarray]] | None = [] if record_trace else None
         self._initial_encoders = self.encoder_counts()
         backend.set_joint_targets(q0, np.zeros(N_JOINTS))
 
@@ -435,6 +440,7 @@ class FirmwareEmulator:
                     self._nak(0, 0, proto.E_CRC, 0)
                 for frame in frames:
                     self._rx_seen = True
+                    self.frames_received[frame.type] = self.frames_received.get(frame.type, 0) + 1
                     self._handle(frame)
 
     def tick(self, now_s: float) -> None:
@@ -489,6 +495,8 @@ class FirmwareEmulator:
         if self._current is None:
             self._setpoint_vel = np.zeros(N_JOINTS)
             self._set_setpoint(self._hold)
+            if self.trace is not None:
+                self.trace.append((self._tick_count, self._status, self._setpoint.copy()))
             return
         self._elapsed += 1
         pos, vel = self._current.at(float(self._elapsed))
@@ -496,6 +504,7 @@ class FirmwareEmulator:
         self._set_setpoint(pos)
         if self._elapsed >= self._current.duration:
             self._last_done = self._current
+            self._last_done_elapsed = self._current.duration
             self._hold = self._current.end()
             if self._queue:
                 self._start_next()
@@ -506,6 +515,8 @@ class FirmwareEmulator:
                 self._status = proto.ST_IDLE if last else proto.ST_UNDERRUN
                 if not last:
                     self.underruns += 1
+        if self.trace is not None:
+            self.trace.append((self._tick_count, self._status, self._setpoint.copy()))
 
     def _start_next(self) -> None:
         self._current = self._queue.popleft()
@@ -524,6 +535,7 @@ class FirmwareEmulator:
         self._setpoint_vel = np.zeros(N_JOINTS)
         if self._current is not None:
             self._last_done = self._current
+            self._last_done_elapsed = self._elapsed
         self._current = None
         self._queue.clear()
         self._status = status
@@ -544,7 +556,7 @@ class FirmwareEmulator:
         if self._current is not None:
             exec_id, elapsed = self._current.seg_id, self._elapsed
         elif seg is not None:
-            exec_id, elapsed = seg.seg_id, seg.duration
+            exec_id, elapsed = seg.seg_id, self._last_done_elapsed
         else:
             exec_id, elapsed = proto.NO_SEGMENT, 0
         encoders = self.encoder_counts()
@@ -719,6 +731,7 @@ def start_standalone(
     buffer_capacity: int = 16,
     watchdog_s: float | None = 0.5,
     time_constant_s: float = 0.01,
+    record_trace: bool = False,
 ) -> tuple[EmulatorRunner, str]:
     """Start an emulator thread; returns the runner and the device path (or socket:// URL) to open."""
     if tcp_port is None:
@@ -728,7 +741,9 @@ def start_standalone(
         path = f"socket://127.0.0.1:{port}"
     wrapped = FaultyTransport(transport, faults)
     backend = IdealJointBackend(initial_positions, time_constant_s=time_constant_s)
-    emulator = FirmwareEmulator(wrapped, backend, buffer_capacity=buffer_capacity, watchdog_s=watchdog_s)
+    emulator = FirmwareEmulator(
+        wrapped, backend, buffer_capacity=buffer_capacity, watchdog_s=watchdog_s, record_trace=record_trace
+    )
     return EmulatorRunner(emulator, backend).start(), path
 
 
