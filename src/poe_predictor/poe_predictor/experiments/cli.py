@@ -1,10 +1,237 @@
-"""`pushcell experiment ID ...`: reproduce the thesis experiments (entry point group pushcell.commands)."""
+"""`pushcell experiment ID [--trials N] [--folds K] [--quick] [--out DIR] [--jobs J] [--scheduler ADDR]
+[--methods M ...]`: reproduce the thesis experiments (Sec. 5.4, Tables 5.1 and 6.1).
+
+Writes to DIR: table.csv (experiment,method,E_av,E_f,thesis_E_av,thesis_E_f), table.md, results.json
+(every figure: settings, per method and training size mean/sem/n, failures, wall times), fig_*.png
+(like the thesis's Figs. 5.15, 5.17, 5.20, 5.21, 5.23, 5.24, 6.2, 6.4) and exp<N>_prediction.png
+(ground truth solid vs prediction wire frame, like Fig. 5.16).
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from poe_predictor.experiments import plots, report, runner, trials
+from poe_predictor.experiments.definitions import DEFAULT_FOLDS, EXPERIMENTS, FIGURES, METHODS, experiment_ids
+
+QUICK_FOLDS = 2
+
+
+def _commit() -> str:
+    try:
+        root = trials.repository_root()
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", "src/poe_predictor"], capture_output=True, text=True
+        ).stdout
+        return rev.strip() + (" (+uncommitted changes in src/poe_predictor)" if dirty.strip() else "")
+    except OSError:
+        return "unknown"
+
+
+def _settings(exp_id: int, args: argparse.Namespace) -> dict:
+    exp = EXPERIMENTS[exp_id]
+    folds = args.folds or (QUICK_FOLDS if args.quick else DEFAULT_FOLDS)
+    if args.trials:
+        n_train = args.trials
+        n_test = args.test_trials or (max(folds, round(args.trials * exp.test_trials / exp.trials)) if exp.test else 0)
+    elif args.quick:
+        n_train, n_test = exp.quick_trials, (args.test_trials or (exp.quick_trials // 2 if exp.test else 0))
+    else:
+        n_train, n_test = exp.trials, (args.test_trials or exp.test_trials)
+    if exp.test is not None:
+        n_test = max(n_test, folds)
+    methods = list(args.methods) if args.methods else list(exp.quick_methods if args.quick else exp.methods)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"--methods: unknown {unknown} (expected some of {', '.join(METHODS)})")
+    return {"folds": folds, "train_trials": n_train, "test_trials": n_test, "methods": methods}
+
+
+def run(args: argparse.Namespace) -> int:
+    wall_start = time.perf_counter()
+    ids = experiment_ids(args.id)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.cache) if args.cache else trials.default_cache_dir()
+    jobs = args.jobs if args.jobs > 0 else (os.cpu_count() or 1)
+    log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+    all_results: list[dict] = []
+    settings: dict[int, dict] = {}
+    notes: dict[int, list[str]] = {}
+    methods_run: dict[int, list[str]] = {}
+    timings: dict[int, float] = {}
+    for exp_id in ids:
+        exp = EXPERIMENTS[exp_id]
+        start = time.perf_counter()
+        s = _settings(exp_id, args)
+        # sim_nominal needs the nominal trial of the same index for every test trial.
+        train_count = s["train_trials"]
+        if "sim_nominal" in s["methods"] and exp.test is not None:
+            train_count = max(train_count, s["test_trials"])
+        log(f"experiment {exp_id}: {exp.title}")
+        train_dir = trials.ensure_pool(exp.train, train_count, cache, jobs, log)
+        if exp.test is None:
+            test_dir, test_count = train_dir, train_count
+        else:
+            test_count = s["test_trials"]
+            test_dir = trials.ensure_pool(exp.test, test_count, cache, jobs, log)
+        units, sizes = runner.plan_units(
+            exp,
+            str(train_dir),
+            train_count,
+            str(test_dir),
+            test_count,
+            s["folds"],
+            s["methods"],
+            seed=args.seed,
+            num_points=args.points,
+        )
+        if "sim_nominal" in s["methods"] and exp.test is not None:
+            notes.setdefault(exp_id, []).append(
+                f"sim_nominal: nominal trial i of {trials.pool_dir_name(exp.train, train_count)} replays the push "
+                f"of reality trial i (same seed and index)"
+            )
+        results = runner.execute(units, jobs=jobs, scheduler=args.scheduler, label=f"exp {exp_id}")
+        all_results += results
+        timings[exp_id] = time.perf_counter() - start
+        settings[exp_id] = {
+            **s,
+            "sizes": sizes,
+            "train_pool": str(Path(train_dir).name),
+            "test_pool": str(Path(test_dir).name),
+            "train": asdict(exp.train),
+            "test": asdict(exp.test) if exp.test else None,
+            "protocol": "K-fold CV in one pool" if exp.test is None else "K folds of separate training and test pools",
+            "wall_s": timings[exp_id],
+        }
+        methods_run[exp_id] = s["methods"]
+        if exp.notes:
+            notes.setdefault(exp_id, []).append(exp.notes)
+        notes.setdefault(exp_id, []).insert(
+            0,
+            f"{s['folds']} folds; pools {settings[exp_id]['train_pool']}"
+            + ("" if exp.test is None else f" (training) and {settings[exp_id]['test_pool']} (test)")
+            + f"; training sizes {sizes}; wall {timings[exp_id]:.0f} s",
+        )
+    summary = report.aggregate(all_results)
+    thesis = report.thesis_results()
+    rows = report.table_rows(summary, methods_run)
+    report.write_table(out, rows, notes)
+    written = []
+    for name, (title, exps, kind) in FIGURES.items():
+        present = tuple(e for e in exps if e in methods_run)
+        if not present:
+            continue
+        path = out / f"{name}.png"
+        if kind == "curve":
+            ok = plots.curve_figure(path, title, summary, present[0], methods_run, thesis)
+        else:
+            ok = plots.bar_figure(path, title, summary, present, methods_run, thesis)
+        if ok:
+            written.append(path.name)
+    renders = {}
+    for exp_id in methods_run:
+        panels = []
+        for res in all_results:
+            if res["experiment"] == exp_id and res.get("render"):
+                e_av = next((t["E_av"] for t in res["per_trial"] if t["name"] == res["render"]["trial"]), float("nan"))
+                panels.append({**res["render"], "method": res["method"], "E_av": e_av})
+        path = out / f"exp{exp_id}_prediction.png"
+        if plots.render_prediction(path, f"Experiment {exp_id}: {EXPERIMENTS[exp_id].title}", panels):
+            written.append(path.name)
+            renders[exp_id] = path.name
+    wall = time.perf_counter() - wall_start
+    payload = {
+        "command": "pushcell experiment " + " ".join(args.argv),
+        "commit": _commit(),
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+        "jobs": jobs,
+        "scheduler": args.scheduler,
+        "quick": bool(args.quick),
+        "wall_s": wall,
+        "experiments": settings,
+        "notes": notes,
+        "table": [
+            {k: v for k, v in r.items() if not k.startswith("_")}
+            | {"test_trials": r["_n"], "training_trials": r["_size"], "failures": r["_errors"]}
+            for r in rows
+        ],
+        "summary": summary,
+        "plots": written,
+        "renders": renders,
+        "units": [
+            {k: v for k, v in r.items() if k not in ("render", "per_trial", "traceback")}
+            | {"E_av": [t["E_av"] for t in r["per_trial"]], "E_f": [t["E_f"] for t in r["per_trial"]]}
+            for r in all_results
+        ],
+    }
+    report.write_json(out, payload)
+    print((out / "table.md").read_text())
+    failed = sum(1 for r in all_results if r["error"])
+    print(
+        f"wrote {out}/table.csv, table.md, results.json and {len(written)} plots in {wall:.0f} s "
+        f"({len(all_results)} units, {failed} failed)"
+    )
+    return 0
+
+
+def _handler(args: argparse.Namespace) -> int:
+    if not hasattr(args, "argv"):
+        args.argv = sys.argv[2:]
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError, trials.TrialGenerationError) as exc:
+        print(f"pushcell experiment: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("id", help="experiment 1-9 or all")
+    parser.add_argument(
+        "--trials",
+        type=int,
+        default=0,
+        help="trials in the training (or CV) pool (default: the "
+        "experiment's, e.g. 1112 = 1000 training trials per fold)",
+    )
+    parser.add_argument("--test-trials", type=int, default=0, help="trials in a separate test pool")
+    parser.add_argument(
+        "--folds", type=int, default=0, help=f"K of the K-fold protocol (default {DEFAULT_FOLDS}, quick {QUICK_FOLDS})"
+    )
+    parser.add_argument("--quick", action="store_true", help="tiny pools, 2 folds, few methods (structure check)")
+    parser.add_argument("--out", default="experiment_output", help="output directory")
+    parser.add_argument("--jobs", type=int, default=0, help="local worker processes (default: all cores)")
+    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
+    parser.add_argument("--methods", nargs="+", default=None, help=f"methods to run (of {', '.join(METHODS)})")
+    parser.add_argument("--seed", type=int, default=0, help="fold partition and predictor seed")
+    parser.add_argument("--points", type=int, default=500, help="points attached to the object (Eq. 5.25)")
+    parser.add_argument("--cache", default=None, help="trial cache (default <repo>/cache/trials)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("experiment", help="reproduce a thesis experiment (Tables 5.1, 6.1)")
-    parser.set_defaults(func=lambda args: 1)
+    parser = subparsers.add_parser(
+        "experiment",
+        help="reproduce a thesis experiment (Tables 5.1, 6.1)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_arguments(parser)
+    parser.set_defaults(func=_handler)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run `pushcell experiment` in-process (tests, Dask workers' clients)."""
+    parser = argparse.ArgumentParser(prog="pushcell experiment", description=__doc__)
+    add_arguments(parser)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    args.argv = argv
+    return _handler(args)

@@ -1,0 +1,267 @@
+"""Planning and running the work units of the experiments: one unit = (experiment, method,
+training size, fold): fit on the fold's training trials, predict every trial of the fold's test
+set open loop (initial object pose, shape and finger trajectory only), score it with Eqs.
+5.25-5.28. Units run on local cores (joblib) or on a Dask cluster; each unit loads its trials from
+the cached pool directories, so workers need only the shared file system.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from poe_predictor.cross_validation import k_fold_splits
+from poe_predictor.experiments.definitions import METHODS, Experiment, MethodVariant
+
+# Contract class paths (predictor_contract.md), used when the registry has no entry for a name.
+CONTRACT_CLASSES = {
+    "poe": "poe_predictor.product_of_experts:PoEPredictor",
+    "poe_local": "poe_predictor.product_of_experts:PoELocalPredictor",
+    "global": "poe_predictor.product_of_experts:GlobalPredictor",
+    "global_contact": "poe_predictor.product_of_experts:GlobalContactPredictor",
+    "global_param": "poe_predictor.product_of_experts:GlobalParamPredictor",
+    "poe_param": "poe_predictor.product_of_experts:PoEParamPredictor",
+    "lwpr": "poe_predictor.regression:LWPRPredictor",
+    "knn": "poe_predictor.regression:KNNPredictor",
+    "physics": "poe_predictor.physics:PhysicsPredictor",
+    "physics_poe": "poe_predictor.physics:PhysicsPoEPredictor",
+}
+
+
+def predictor_class(method: str) -> type:
+    """The class of a CLI method name: from poe_predictor.methods when it knows it, else the contract path."""
+    target = None
+    try:
+        registry = importlib.import_module("poe_predictor.methods")
+    except ImportError:
+        registry = None
+    if registry is not None:
+        for name in ("get_method_class", "method_class", "predictor_class"):
+            func = getattr(registry, name, None)
+            if callable(func):
+                return func(method)
+        table = getattr(registry, "METHODS", None) or getattr(registry, "REGISTRY", None)
+        if isinstance(table, dict) and method in table:
+            target = table[method]
+            if not isinstance(target, str):
+                return target
+    target = target or CONTRACT_CLASSES.get(method)
+    if target is None:
+        raise ValueError(f"method: unknown {method!r}")
+    module, _, cls = target.partition(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def make_predictor(variant: MethodVariant, seed: int) -> Any:
+    cls = predictor_class(variant.method)
+    params = dict(variant.params)
+    try:
+        return cls(seed=seed, **params)
+    except TypeError:
+        return cls(**params)
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One fit + predictions; everything a worker needs, as plain values."""
+
+    experiment: int
+    method: str  # table name (METHODS key)
+    size: int
+    fold: int
+    train_dir: str
+    train_count: int
+    train_idx: tuple[int, ...]
+    test_dir: str
+    test_count: int
+    test_idx: tuple[int, ...]
+    seed: int
+    num_points: int
+    render_trial: int  # index into test_idx whose poses are returned for the picture, -1 = none
+
+
+def plan_units(
+    experiment: Experiment,
+    train_dir: str,
+    train_count: int,
+    test_dir: str,
+    test_count: int,
+    folds: int,
+    methods: list[str],
+    seed: int = 0,
+    num_points: int = 500,
+    sizes: list[int] | None = None,
+) -> tuple[list[Unit], list[int]]:
+    """Units of one experiment and the effective training sizes (see definitions module docstring)."""
+    if experiment.test is None:
+        splits = k_fold_splits(train_count, folds, seed)
+    else:
+        train_splits = k_fold_splits(train_count, folds, seed)
+        test_splits = k_fold_splits(test_count, folds, seed)
+        splits = [(tr, te) for (tr, _), (_, te) in zip(train_splits, test_splits)]
+    n_train = min(len(tr) for tr, _ in splits)
+    wanted = list(sizes if sizes is not None else experiment.sizes)
+    if wanted:
+        eff = sorted({s for s in wanted if s < n_train} | {n_train})
+        if len(eff) < 2 and n_train >= 2:
+            eff = [max(1, n_train // 2), n_train]
+    else:
+        eff = [n_train]
+    units = []
+    for fold, (train_idx, test_idx) in enumerate(splits):
+        order = np.random.default_rng([seed, fold]).permutation(train_idx)
+        for size in eff:
+            for method in methods:
+                units.append(
+                    Unit(
+                        experiment=experiment.id,
+                        method=method,
+                        size=int(size),
+                        fold=fold,
+                        train_dir=train_dir,
+                        train_count=train_count,
+                        train_idx=tuple(int(i) for i in np.sort(order[:size])),
+                        test_dir=test_dir,
+                        test_count=test_count,
+                        test_idx=tuple(int(i) for i in test_idx),
+                        seed=seed,
+                        num_points=num_points,
+                        render_trial=0 if fold == 0 and size == eff[-1] else -1,
+                    )
+                )
+    return units, eff
+
+
+def run_unit(unit: Unit) -> dict[str, Any]:
+    """Fit and predict one unit; never raises: a failure is reported in "error"."""
+    from poe_predictor.experiments.trials import load_pool
+    from poe_predictor.metrics import trajectory_errors
+
+    result: dict[str, Any] = {
+        "experiment": unit.experiment,
+        "method": unit.method,
+        "size": unit.size,
+        "fold": unit.fold,
+        "per_trial": [],
+        "fit_s": 0.0,
+        "predict_s": 0.0,
+        "error": None,
+        "render": None,
+    }
+    try:
+        train_pool = load_pool(unit.train_dir, unit.train_count)
+        test_pool = load_pool(unit.test_dir, unit.test_count)
+        test = [test_pool[i] for i in unit.test_idx]
+        variant = METHODS[unit.method]
+        start = time.perf_counter()
+        if variant.method == "sim_nominal":
+            # The nominal physics engine's trajectory of the same sampled push (same seed and index).
+            predictor = None
+        else:
+            predictor = make_predictor(variant, unit.seed).fit([train_pool[i] for i in unit.train_idx])
+        result["fit_s"] = time.perf_counter() - start
+        start = time.perf_counter()
+        for k, (index, trial) in enumerate(zip(unit.test_idx, test)):
+            if predictor is None:
+                replay = train_pool[index]
+                if len(replay.object_poses) != len(trial.object_poses):
+                    raise ValueError(
+                        f"sim_nominal: trial {trial.name} has {len(trial.object_poses)} steps, nominal "
+                        f"{len(replay.object_poses)}"
+                    )
+                predicted = np.asarray(replay.object_poses, dtype=float)
+                finger_gap = float(np.abs(replay.finger_poses[:, :3] - trial.finger_poses[:, :3]).max())
+            else:
+                prediction = predictor.predict(
+                    trial.shape, trial.object_poses[0], trial.finger_stamps_ns, trial.finger_poses
+                )
+                predicted = np.asarray(prediction.object_poses, dtype=float)
+                finger_gap = None
+            errs = trajectory_errors(trial.object_poses, predicted, trial.shape, num_points=unit.num_points, seed=0)
+            row = {"name": trial.name, "E_av": float(errs["E_av"]), "E_f": float(errs["E_f"])}
+            if finger_gap is not None:
+                row["finger_gap_m"] = finger_gap
+            result["per_trial"].append(row)
+            if k == unit.render_trial:
+                result["render"] = {
+                    "trial": trial.name,
+                    "shape": trial.shape.to_dict(),
+                    "finger": np.asarray(trial.finger_poses, dtype=float).tolist(),
+                    "truth": np.asarray(trial.object_poses, dtype=float).tolist(),
+                    "predicted": predicted.tolist(),
+                }
+        result["predict_s"] = time.perf_counter() - start
+    except Exception as exc:  # noqa: BLE001 - a failing method must not stop the other units
+        result["error"] = f"{type(exc).__name__}: {exc}"
+        result["traceback"] = traceback.format_exc(limit=4)
+    return result
+
+
+class Progress:
+    """Plain-text progress bar (one line per finished unit, to stderr)."""
+
+    def __init__(self, total: int, label: str, stream=sys.stderr, width: int = 30) -> None:
+        self.total, self.label, self.stream, self.width = max(total, 1), label, stream, width
+        self.done = 0
+        self.start = time.perf_counter()
+
+    def update(self, text: str = "") -> None:
+        self.done += 1
+        frac = self.done / self.total
+        elapsed = time.perf_counter() - self.start
+        eta = elapsed / frac - elapsed if frac > 0 else 0.0
+        bar = "#" * round(frac * self.width)
+        self.stream.write(
+            f"{self.label} [{bar:<{self.width}}] {self.done}/{self.total} {frac:4.0%} "
+            f"{elapsed:5.0f} s elapsed, eta {eta:4.0f} s  {text}\n"
+        )
+        self.stream.flush()
+
+
+def _describe(result: dict[str, Any]) -> str:
+    tag = f"exp {result['experiment']} {result['method']} n={result['size']} fold {result['fold']}"
+    if result["error"]:
+        return tag + f" FAILED: {result['error'][:120]}"
+    if result["per_trial"]:
+        return tag + f" E_av {np.mean([t['E_av'] for t in result['per_trial']]):.4f}"
+    return tag
+
+
+def execute(units: list[Unit], jobs: int = 1, scheduler: str | None = None, label: str = "units") -> list[dict]:
+    """Run units on joblib workers (jobs) or on the Dask scheduler at `scheduler`; results in unit order."""
+    progress = Progress(len(units), label)
+    results: list[dict | None] = [None] * len(units)
+    if scheduler:
+        from distributed import Client, as_completed
+
+        with Client(scheduler, timeout="30s") as client:
+            futures = client.map(run_unit, units, pure=False)
+            index = {f.key: i for i, f in enumerate(futures)}
+            for future in as_completed(futures):
+                res = future.result()
+                results[index[future.key]] = res
+                progress.update(_describe(res))
+    elif jobs == 1:
+        for i, unit in enumerate(units):
+            results[i] = run_unit(unit)
+            progress.update(_describe(results[i]))
+    else:
+        from joblib import Parallel, delayed
+
+        # Longest first would be better balanced; keep the planned order for reproducible logs.
+        parallel = Parallel(n_jobs=jobs, return_as="generator_unordered")
+        tagged = parallel(delayed(_tagged)(i, u) for i, u in enumerate(units))
+        for i, res in tagged:
+            results[i] = res
+            progress.update(_describe(res))
+    return [r for r in results if r is not None]
+
+
+def _tagged(i: int, unit: Unit) -> tuple[int, dict]:
+    return i, run_unit(unit)

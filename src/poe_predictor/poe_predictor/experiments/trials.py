@@ -1,0 +1,135 @@
+"""Trial pools on disk: generated once by `pushcell sim pushes` (a subprocess: the experiments meet
+the simulator only through its CLI and its trial bags) and cached under
+`cache/trials/<scenario>-<physics>-<seed>-<count>/` at the repository root.
+
+Trial i of a (scenario, seed) does not depend on the count, so a cached pool with more trials
+serves any smaller request (its first `count` trials).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from poe_predictor.experiments.definitions import TrialPool
+from pushcell_common.trial_bag import Trial, load_trials
+
+
+class TrialGenerationError(RuntimeError):
+    """`pushcell sim pushes` failed; the message carries its error output."""
+
+
+def repository_root() -> Path:
+    """The checkout this package lives in (src/poe_predictor/poe_predictor/experiments -> root)."""
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        if (parent / ".git").exists():
+            return parent
+    return Path.cwd()
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("PUSHCELL_TRIAL_CACHE")
+    return Path(env) if env else repository_root() / "cache" / "trials"
+
+
+def shape_file(name: str) -> Path:
+    """share/sim_bridge/config/<name>.yaml (the sim's own shape files), via the ament index."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        path = Path(get_package_share_directory("sim_bridge")) / "config" / f"{name}.yaml"
+        if path.exists():
+            return path
+    except Exception:  # noqa: BLE001 - fall back to the source tree
+        pass
+    path = repository_root() / "src" / "sim_bridge" / "config" / f"{name}.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"shape: no sim_bridge config {name}.yaml")
+    return path
+
+
+def pool_dir_name(pool: TrialPool, count: int) -> str:
+    return f"{pool.scenario}-{pool.physics}-{pool.seed}-{count}"
+
+
+def find_cached_pool(cache: Path, pool: TrialPool, count: int) -> Path | None:
+    """The smallest complete cached pool of this scenario/physics/seed with >= count trials."""
+    if not cache.is_dir():
+        return None
+    pattern = re.compile(rf"^{re.escape(pool.scenario)}-{re.escape(pool.physics)}-{pool.seed}-(\d+)$")
+    best: tuple[int, Path] | None = None
+    for entry in cache.iterdir():
+        m = pattern.match(entry.name)
+        if m and int(m.group(1)) >= count and (entry / "pushes.json").exists():
+            if best is None or int(m.group(1)) < best[0]:
+                best = (int(m.group(1)), entry)
+    return best[1] if best else None
+
+
+def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: int = 1, log=print) -> Path:
+    """The directory of a cached pool with >= count trials, generating it if needed."""
+    cache = Path(cache) if cache else default_cache_dir()
+    found = find_cached_pool(cache, pool, count)
+    if found is not None:
+        return found
+    cache.mkdir(parents=True, exist_ok=True)
+    final = cache / pool_dir_name(pool, count)
+    partial = cache / (final.name + f".partial-{os.getpid()}")
+    if partial.exists():
+        shutil.rmtree(partial)
+    command = [
+        sys.executable,
+        "-m",
+        "pushcell_common.cli",
+        "sim",
+        "pushes",
+        "--shape",
+        str(shape_file(pool.shape)),
+        "--scenario",
+        pool.scenario,
+        "--count",
+        str(count),
+        "--seed",
+        str(pool.seed),
+        "--out",
+        str(partial),
+        "--jobs",
+        str(max(1, jobs)),
+        "--physics",
+        pool.physics,
+    ]
+    pushcell = Path(sys.executable).parent / "pushcell"
+    if pushcell.exists():
+        command = [str(pushcell), *command[3:]]
+    log(f"generating {count} trials: {' '.join(command[1:])}")
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise TrialGenerationError(f"pushcell sim pushes failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    try:
+        partial.rename(final)
+    except OSError:  # another process finished the same pool first
+        shutil.rmtree(partial, ignore_errors=True)
+    log(f"  {count} trials in {time.perf_counter() - start:.0f} s -> {final}")
+    return final
+
+
+@functools.lru_cache(maxsize=16)
+def _load_all(directory: str) -> tuple[Trial, ...]:
+    return tuple(load_trials(directory))
+
+
+def load_pool(directory: str | Path, count: int) -> list[Trial]:
+    """The first `count` trials (by bag name) of a cached pool (loaded once per process)."""
+    trials = _load_all(str(directory))
+    if len(trials) < count:
+        raise ValueError(f"{directory}: {len(trials)} trials, {count} requested")
+    return list(trials[:count])  # load_trials keeps find_trial_bags' sorted order: trial_0000, ...
