@@ -304,13 +304,11 @@ class LWPR(BaseEstimator, RegressorMixin):
     def _update(self, x: Array, y: Array) -> None:
         w, _ = self._activations(x)
         # RF creation (per output): no RF of that output responds above w_gen.
-        created = False
-        for o in range(self.n_outputs_):
-            mine = self.out_[: self._K] == o
-            if not np.any(mine) or w[mine].max() < self.w_gen:
-                self._add_rf(x, y[o], o, w)
-                created = True
-        if created:
+        outs = self.out_[: self._K]
+        needed = [o for o in range(self.n_outputs_) if not np.any(w[outs == o] >= self.w_gen)]
+        for o in needed:
+            self._add_rf(x, y[o], o, np.concatenate([w, np.zeros(self._K - len(w))]))
+        if needed:
             w, _ = self._activations(x)
         # Pruning: two RFs of one output both above w_prune -> drop the smaller field.
         if self.w_prune < 1.0:
@@ -335,30 +333,33 @@ class LWPR(BaseEstimator, RegressorMixin):
         z = x - x0
         res = y - beta0
         nproj = self.nproj_[a]
+        # Gather once, update the local copies, scatter back once (fancy indexing is slow).
+        U, P, SS, SR, SZ = self.U_[a], self.P_[a], self.SS_[a], self.SR_[a], self.SZ_[a]
+        beta_all, sse, ndata = self.beta_[a], self.sse_[a], self.ndata_[a]
         leverage = np.zeros(len(a))
-        res_before = np.zeros((len(a), self.max_projections_))
         for r in range(int(nproj.max())):
             on = r < nproj
             wr = np.where(on, w, 0.0)
             lr = np.where(on, lam, 1.0)
-            res_before[:, r] = res
-            u = lr[:, None] * self.U_[a, r] + wr[:, None] * z * res[:, None]
-            self.U_[a, r] = u
-            norm = np.linalg.norm(u, axis=1)
-            s = np.where(norm > 1e-300, np.sum(z * u, axis=1) / np.maximum(norm, 1e-300), 0.0)
-            ss = lr * self.SS_[a, r] + wr * s * s
-            sr = lr * self.SR_[a, r] + wr * s * res
-            sz = lr[:, None] * self.SZ_[a, r] + wr[:, None] * z * s[:, None]
-            self.SS_[a, r], self.SR_[a, r], self.SZ_[a, r] = ss, sr, sz
+            u = lr[:, None] * U[:, r] + wr[:, None] * z * res[:, None]
+            U[:, r] = u
+            norm = np.sqrt(np.einsum("kd,kd->k", u, u))
+            s = np.einsum("kd,kd->k", z, u) / np.maximum(norm, 1e-300)
+            ss = lr * SS[:, r] + wr * s * s
+            sr = lr * SR[:, r] + wr * s * res
+            sz = lr[:, None] * SZ[:, r] + wr[:, None] * z * s[:, None]
+            SS[:, r], SR[:, r], SZ[:, r] = ss, sr, sz
             beta = sr / ss
             p = sz / ss[:, None]
-            self.beta_[a, r], self.P_[a, r] = beta, p
+            beta_all[:, r], P[:, r] = beta, p
             s = np.where(on, s, 0.0)
             z = z - s[:, None] * p
             res = res - s * beta
-            self.sse_[a, r] = lr * self.sse_[a, r] + wr * res * res
-            self.ndata_[a, r] = lr * self.ndata_[a, r] + wr
+            sse[:, r] = lr * sse[:, r] + wr * res * res
+            ndata[:, r] = lr * ndata[:, r] + wr
             leverage += wr * s * s / ss
+        self.U_[a], self.P_[a], self.SS_[a], self.SR_[a], self.SZ_[a] = U, P, SS, SR, SZ
+        self.beta_[a], self.sse_[a], self.ndata_[a] = beta_all, sse, ndata
         self.nseen_[a] += 1.0
         self._maybe_add_projection(a)
         if self.update_D:

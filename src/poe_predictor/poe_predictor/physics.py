@@ -1,0 +1,397 @@
+"""Simplified physics prediction (thesis Chapter 6) and its product with learned experts (Eq. 6.9).
+
+The object is a set of N "volumetric" particles v^i rigidly attached to it (Fig. 6.1, drawn once
+from a seed). At every step the object's motion q is the minimiser of the work (Eqs. 6.1, 6.2)
+
+    E(q) = E^a(q) + E^g(q) + E^f(q) + E^r(q)
+
+- E^a = C_a |sum_i (q v_t^i - 2 v_t^i + v_t-1^i)|     acceleration / momentum   (Eq. 6.3)
+- E^g = -C_g sum_i G . (q v_t^i - v_t^i)             gravity, G = (0, 0, -1)  (Eq. 6.4)
+- E^f = C_f sum_{i in V_f} |q v_t^i - v_t^i|          sliding friction on the ground (Eq. 6.5)
+- E^r = C_r sum_{i in V_r} d_i(q v_t^i)              penetration of finger and ground (Eq. 6.6)
+
+found by differential evolution (Appendix C.1; the PoE helper's vectorised DE, all candidates
+of a generation scored in one batch). Defaults of the original code (facts.md): weights
+penetration 1000, gravity 10, friction 50, momentum 1. Energies become a density by the
+Boltzmann distribution p(q) = exp(-E(q)/kT) / Z(T) (Eqs. 6.7, 6.8; k = 1, T in energy units).
+
+Deviations (documented; speed and robustness):
+- Sums over particles are means (divided by N), so the weights C_* do not depend on N (this only
+  rescales the temperature). The original code used 5000 object points; the default here is
+  300 particles drawn uniformly in the volume (metrics.sample_volume).
+- V_f = the particles within contact_distance (5 mm) of the ground at the start of the step.
+  Eq. 6.5 is kept literally (a sum over V_f, divided by N like every particle sum), so the
+  effective friction coefficient is C_f / C_g times the fraction of particles near the ground:
+  about 2.5 for the standard polyflap (its 4 mm bottom flange holds half the volume) and 0.25
+  for a 0.1 m cube. (Averaging over V_f instead would give 5 for every object, which makes a
+  box pushed through its middle tip over rather than slide.)
+- E^r (Eq. 6.6) measures penetration exactly from the geometry instead of by counting
+  particles: for the ground the depths of the object's plate corners below z = 0 (for solid
+  boxes the deepest point is a corner), for the finger the depth of its sphere tip (r = 0.015 m)
+  and of a few points on its rod (r = 0.006 m) inside the object (ObjectShape.signed_distance).
+  Depths are in metres and summed, not averaged: a finger 1 mm inside costs C_r * 0.001.
+- The original accepted a candidate only if the penetration did not grow and the energy fell;
+  here the DE's greedy selection on E (with C_r >> the other weights) plays that role, and the
+  motion is kept at the identity unless the best candidate lowers E below E(identity).
+- Where the finger is farther than a margin from the object and the object rested in the
+  previous step (an approach step), the DE is skipped: q = identity, E = 0 (the minimum up to
+  DE noise). Candidates are parametrised by the twist about the centre of mass in body axes.
+- The first step uses v_t-1 = v_t (the object starts at rest).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from poe_predictor import representation as rep
+from poe_predictor.differential_evolution import differential_evolution
+from poe_predictor.metrics import sample_volume
+from poe_predictor.prediction import Prediction
+from poe_predictor.regression import validate_push_request
+from pushcell_common import rigid_body as rb
+from pushcell_common.shapes import ObjectShape
+from pushcell_common.trial_bag import Trial
+
+Array = np.ndarray
+
+ROD_SAMPLES = 4  # points on the finger rod (besides the sphere) checked for penetration
+
+
+@dataclass
+class EnergyWeights:
+    """The work-type constants C_* of Eqs. 6.3-6.6 (defaults of the original code, facts.md)."""
+
+    penetration: float = 1000.0
+    gravity: float = 10.0
+    friction: float = 50.0
+    momentum: float = 1.0
+
+
+def boltzmann_log_density(energies: Array, temperature: float, normalise: bool = False) -> Array:
+    """log p_Boltzmann = -E / kT - log Z(T) (Eqs. 6.7, 6.8; k = 1).
+
+    normalise=False drops log Z (a constant per step, Sec. 6.2.2); normalise=True computes Z as
+    the sum of exp(-E/kT) over the given energies (Eq. 6.8 over a candidate set).
+    """
+    if not temperature > 0.0:
+        raise ValueError(f"temperature: must be positive, got {temperature}")
+    log_p = -np.asarray(energies, dtype=float) / float(temperature)
+    if normalise:
+        m = log_p.max()
+        log_p = log_p - (m + np.log(np.exp(log_p - m).sum()))
+    return log_p
+
+
+class SimplifiedPhysics:
+    """The work terms of Eqs. 6.2-6.6 for one object, vectorised over candidate motions."""
+
+    def __init__(
+        self,
+        shape: ObjectShape,
+        num_particles: int = 300,
+        weights: EnergyWeights | None = None,
+        contact_distance: float = 0.005,
+        seed: int = 0,
+    ) -> None:
+        if num_particles < 1:
+            raise ValueError(f"num_particles: must be at least 1, got {num_particles}")
+        self.shape = shape
+        self.weights = weights or EnergyWeights()
+        self.contact_distance = float(contact_distance)
+        self.particles = sample_volume(shape, int(num_particles), np.random.default_rng(seed))  # body frame
+        self.vertices = shape.vertices()
+        self.com = shape.center_of_mass()
+        self.com_frame = rb.make_transform(np.eye(3), self.com)
+        self.com_frame_inv = rb.transform_inverse(self.com_frame)
+        rod = np.zeros((ROD_SAMPLES + 1, 3))
+        rod[1:, 2] = np.linspace(rep.FINGER_SPHERE_RADIUS, rep.FINGER_ROD_LENGTH, ROD_SAMPLES)
+        self.finger_points = rod  # in A: sphere centre, then points on the rod axis
+        self.finger_radii = np.array([rep.FINGER_SPHERE_RADIUS] + [rep.FINGER_ROD_RADIUS] * ROD_SAMPLES)
+
+    def body_motions(self, com_twists: Array) -> Array:
+        """Body motions T^{B_t,B_t+1} (P,4,4) from twists about the centre of mass in body axes (P,6)."""
+        return self.com_frame @ rb.se3_exp(com_twists) @ self.com_frame_inv
+
+    def com_twists(self, body_motions: Array) -> Array:
+        return rb.se3_log(self.com_frame_inv @ np.asarray(body_motions, float) @ self.com_frame)
+
+    def finger_depth(self, finger_pose: Array, object_poses: Array) -> Array:
+        """Summed penetration depth (m) of the finger's sphere and rod into the object (P,)."""
+        world = rb.transform_points(finger_pose, self.finger_points)  # (F,3)
+        local = rb.transform_points(rb.transform_inverse(object_poses), world)  # (P,F,3)
+        return np.maximum(self.finger_radii - self.shape.signed_distance(local), 0.0).sum(axis=-1)
+
+    def ground_depth(self, object_poses: Array) -> Array:
+        """Summed depth (m) of the object's corners below the table (P,)."""
+        z = rb.transform_points(object_poses, self.vertices)[..., 2]
+        return np.maximum(-z, 0.0).sum(axis=-1)
+
+    def terms(
+        self, object_pose: Array, previous_pose: Array, next_finger_pose: Array, body_motions: Array
+    ) -> dict[str, Array]:
+        """Work terms (each (P,)) of moving the object from object_pose (B_t, whose previous pose
+        was previous_pose B_t-1) by body motions (P,4,4) while the finger moves to next_finger_pose."""
+        return self.step_terms(object_pose, previous_pose, next_finger_pose)(body_motions)
+
+    def energy(self, object_pose: Array, previous_pose: Array, next_finger_pose: Array, body_motions: Array) -> Array:
+        """E(q) of Eq. 6.2 for candidate body motions (P,4,4) -> (P,)."""
+        return self.terms(object_pose, previous_pose, next_finger_pose, body_motions)["energy"]
+
+    def step_terms(self, object_pose: Array, previous_pose: Array, next_finger_pose: Array):
+        """A function body_motions (P,4,4) -> work terms, with everything fixed within the step
+        precomputed. The sums of Eqs. 6.3 and 6.4 are linear in the particles, so they are
+        evaluated exactly on the particles' centroid; Eq. 6.5 only on the particles of V_f."""
+        w = self.weights
+        b = np.asarray(object_pose, float)
+        n = len(self.particles)
+        centroid = self.particles.mean(axis=0)
+        c_now = b[:3, :3] @ centroid + b[:3, 3]
+        c_prev = previous_pose[:3, :3] @ centroid + previous_pose[:3, 3]
+        v = rb.transform_points(b, self.particles)
+        on_ground = v[:, 2] <= self.contact_distance  # V_f
+        ground_body = self.particles[on_ground]
+        ground_world = v[on_ground]
+        finger_world = rb.transform_points(next_finger_pose, self.finger_points)  # (F,3)
+        finger_in_b = rb.transform_points(rb.transform_inverse(b), finger_world)  # (F,3) in B_t
+        radii = self.finger_radii
+        shape = self.shape
+
+        def terms(body_motions: Array) -> dict[str, Array]:
+            m = np.asarray(body_motions, float)
+            rot = b[:3, :3] @ m[:, :3, :3]  # (P,3,3) rotation of B_t+1
+            pos = m[:, :3, 3] @ b[:3, :3].T + b[:3, 3]  # (P,3) origin of B_t+1
+            c_new = rot @ centroid + pos  # (P,3) particle centroid after the move
+            accel = np.linalg.norm(c_new - 2.0 * c_now + c_prev, axis=-1)  # Eq. 6.3 / N
+            gravity = c_new[:, 2] - c_now[2]  # Eq. 6.4 / N, G = (0, 0, -1)
+            if len(ground_body):
+                moved = ground_body @ np.swapaxes(rot, 1, 2) + pos[:, None, :]
+                friction = np.linalg.norm(moved - ground_world, axis=-1).sum(axis=1) / n  # Eq. 6.5 / N
+            else:
+                friction = np.zeros(len(m))
+            # Eq. 6.6: finger points in B_t+1 = M^-1 (points in B_t); corners below the table.
+            rel = finger_in_b[None, :, :] - m[:, None, :3, 3]
+            local = np.einsum("pji,pfj->pfi", m[:, :3, :3], rel)
+            finger = np.maximum(radii - shape.signed_distance(local), 0.0).sum(axis=-1)
+            corner_z = np.einsum("pj,vj->pv", rot[:, 2, :], self.vertices) + pos[:, 2:3]
+            ground = np.maximum(-corner_z, 0.0).sum(axis=-1)
+            penetration = finger + ground
+            total = w.momentum * accel + w.gravity * gravity + w.friction * friction + w.penetration * penetration
+            return {
+                "momentum": accel,
+                "gravity": gravity,
+                "friction": friction,
+                "penetration": penetration,
+                "energy": total,
+            }
+
+        return terms
+
+
+@dataclass
+class StepResult:
+    body_motion: Array  # (4,4)
+    energy: float
+    extra_log_density: float  # the experts' log density (physics_poe), 0 for physics alone
+    optimised: bool
+
+
+class _PhysicsRollout:
+    """Shared open-loop rollout: one optimisation per step (Eq. 6.1 / 6.9)."""
+
+    method = ""
+
+    def _hyper(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _check_common(self) -> None:
+        if not self.temperature > 0.0:
+            raise ValueError(f"temperature: must be positive, got {self.temperature}")
+
+    def _extra_terms(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
+        return None
+
+    @staticmethod
+    def _extra_log_density(terms: Any, body_twists: Array) -> Array:
+        return np.zeros(len(body_twists))
+
+    def _solve_step(
+        self,
+        physics: SimplifiedPhysics,
+        b: Array,
+        b_prev: Array,
+        a: Array,
+        a1: Array,
+        rng: np.random.Generator,
+        extra: Any,
+    ) -> StepResult:
+        identity = np.eye(4)[None]
+        rest = np.allclose(b, b_prev, atol=1e-12)
+        finger_step = float(np.linalg.norm(a1[:3, 3] - a[:3, 3]))
+        margin = 2.0 * finger_step + 0.005
+        gap = float(rep.finger_surface_distance(physics.shape, a1[:3, 3], b))
+        if extra is None and rest and gap > margin and physics.ground_depth(b[None])[0] == 0.0:
+            return StepResult(np.eye(4), 0.0, 0.0, False)
+
+        step_terms = physics.step_terms(b, b_prev, a1)
+
+        def objective(x: Array) -> Array:
+            motions = physics.body_motions(x)
+            e = step_terms(motions)["energy"]
+            cost = e / self.temperature
+            if extra is not None:
+                cost = cost - self._extra_log_density(extra, rep.transform_to_twist(motions))
+            return cost
+
+        trans = 2.0 * finger_step + 0.002
+        bound = np.array([trans] * 3 + [self.max_rotation] * 3)
+        # Warm start: identity, the previous motion (momentum), the finger's translation.
+        prev_motion = physics.com_twists((rb.transform_inverse(b_prev) @ b)[None])[0]
+        follow = np.zeros(6)
+        follow[:3] = b[:3, :3].T @ (a1[:3, 3] - a[:3, 3])
+        seeds = np.clip(np.stack([np.zeros(6), prev_motion, follow]), -bound, bound)
+        result = differential_evolution(
+            objective,
+            -bound,
+            bound,
+            rng,
+            population_size=self.population_size,
+            generations=self.generations,
+            factor=self.de_factor,
+            crossover=self.de_crossover,
+            initial_population=seeds,
+        )
+        if self.refine_generations > 0:  # a second DE in a box shrunk around the best (local refinement)
+            width = bound * self.refine_width
+            result = differential_evolution(
+                objective,
+                np.maximum(result.x - width, -bound),
+                np.minimum(result.x + width, bound),
+                rng,
+                population_size=self.population_size,
+                generations=self.refine_generations,
+                factor=self.de_factor,
+                crossover=self.de_crossover,
+                initial_population=result.population[np.argsort(result.fitness)[: self.population_size // 2]],
+            )
+        best = physics.body_motions(result.x[None])[0]
+        e_identity = step_terms(identity)["energy"][0]
+        cost_identity = e_identity / self.temperature
+        if extra is not None:
+            cost_identity -= self._extra_log_density(extra, np.zeros((1, 6)))[0]
+        if cost_identity <= result.fun:
+            best = np.eye(4)
+        energy = float(step_terms(best[None])["energy"][0])
+        extra_ld = 0.0
+        if extra is not None:
+            extra_ld = float(self._extra_log_density(extra, rep.transform_to_twist(best[None]))[0])
+        return StepResult(best, energy, extra_ld, True)
+
+    def predict(
+        self,
+        shape: ObjectShape,
+        initial_object_pose: Array,
+        finger_stamps_ns: Array,
+        finger_poses: Array,
+        *,
+        num_modes: int = 0,
+    ) -> Prediction:
+        """Open-loop prediction: the object poses (T,7) at the finger stamps; log_densities are
+        the steps' unnormalised Boltzmann log densities -E/kT (log Z dropped), plus the experts'
+        log densities for physics_poe."""
+        self._check_common()
+        pose0, _, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
+        self._check_shape(shape)
+        physics = SimplifiedPhysics(shape, self.num_particles, EnergyWeights(**self.weights), seed=self.seed)
+        rng = np.random.default_rng(self.seed)
+        a = rep.as_matrices(fingers)
+        b = np.empty_like(a)
+        b[0] = rb.pose_vector_to_matrix(pose0)
+        log_densities = np.zeros(len(a))
+        self.last_energies_ = np.zeros(len(a))
+        self.optimised_steps_ = 0
+        for t in range(len(a) - 1):
+            b_prev = b[t - 1] if t > 0 else b[t]
+            extra = self._extra_terms(shape, b[t], a[t], a[t + 1])
+            step = self._solve_step(physics, b[t], b_prev, a[t], a[t + 1], rng, extra)
+            b[t + 1] = b[t] @ step.body_motion
+            log_densities[t + 1] = -step.energy / self.temperature + step.extra_log_density
+            self.last_energies_[t + 1] = step.energy
+            self.optimised_steps_ += int(step.optimised)
+        poses = rb.matrix_to_pose_vector(b)
+        modes = [(1.0, poses.copy())] if num_modes > 0 else []
+        return Prediction(object_poses=poses, log_densities=log_densities, modes=modes)
+
+    def _check_shape(self, shape: ObjectShape) -> None:
+        return None
+
+
+class PhysicsPredictor(_PhysicsRollout):
+    """Chapter 6 simplified physics alone ("physics"). fit() learns nothing: it only checks the
+    trials and remembers their shape kinds (no temperature calibration); the temperature only
+    scales the reported log densities, the predicted motion is the energy minimum."""
+
+    method = "physics"
+
+    def __init__(
+        self,
+        temperature: float = 0.01,
+        num_particles: int = 300,
+        population_size: int = 24,
+        generations: int = 20,
+        refine_generations: int = 10,
+        refine_width: float = 0.1,
+        de_factor: float = 0.5,
+        de_crossover: float = 0.9,
+        max_rotation: float = 0.25,
+        weights: dict[str, float] | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.temperature = temperature
+        self.num_particles = num_particles
+        self.population_size = population_size
+        self.generations = generations
+        self.refine_generations = refine_generations
+        self.refine_width = refine_width
+        self.de_factor = de_factor
+        self.de_crossover = de_crossover
+        self.max_rotation = max_rotation
+        self.weights = dict(weights) if weights is not None else asdict(EnergyWeights())
+        self.seed = seed
+
+    def get_params(self) -> dict[str, Any]:
+        return {
+            "temperature": self.temperature,
+            "num_particles": self.num_particles,
+            "population_size": self.population_size,
+            "generations": self.generations,
+            "refine_generations": self.refine_generations,
+            "refine_width": self.refine_width,
+            "de_factor": self.de_factor,
+            "de_crossover": self.de_crossover,
+            "max_rotation": self.max_rotation,
+            "weights": dict(self.weights),
+            "seed": self.seed,
+        }
+
+    def fit(self, trials: list[Trial]) -> PhysicsPredictor:
+        for trial in trials:
+            if not isinstance(trial, Trial):
+                raise ValueError(f"trials: expected Trial objects, got {type(trial).__name__}")
+        self.shape_kinds_ = sorted({t.shape.kind for t in trials})
+        return self
+
+    def get_state(self) -> tuple[dict[str, Array], dict[str, Any]]:
+        return {}, {
+            "method": self.method,
+            "params": self.get_params(),
+            "shape_kinds": getattr(self, "shape_kinds_", []),
+        }
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, Array], meta: dict[str, Any]) -> PhysicsPredictor:
+        predictor = cls(**meta["params"])
+        predictor.shape_kinds_ = list(meta.get("shape_kinds", []))
+        return predictor
