@@ -16,8 +16,8 @@ setup(
     description="Model-based 6-DoF visual tracker of the pushed object.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": ["tracker_node = object_tracker.tracker_node:main"],
         "pushcell.commands": [],
-        "pushcell.benchmarks": [],
+        "pushcell.benchmarks": ["tracker = object_tracker.bench:main"],
     },
 )

@@ -388,3 +388,66 @@ def standard_sequences(quick: bool = False, rate_hz: float = 15.0) -> list[Rende
     for s in seqs[:4]:
         s.name = "polyflap_" + s.name
     return seqs
+
+
+class SimBridgeSceneRenderer:
+    """The same interface as TableSceneRenderer, rendered by the cell's simulator
+    (sim_bridge.camera.TableCamera over a sim_bridge.world.CellWorld), with the object and the
+    finger placed kinematically at the ground-truth poses. Imported lazily: the tracker library
+    and node never import sim_bridge; only this benchmark/test scene code does."""
+
+    def __init__(self, shape: ObjectShape, width: int = 640, height: int = 480, **camera_options) -> None:
+        from sim_bridge.camera import TableCamera
+        from sim_bridge.world import CellWorld
+
+        self.shape = shape
+        self.camera = TableCamera(width, height, **camera_options)
+        self.width, self.height = self.camera.width, self.camera.height
+        self.world_from_camera = np.asarray(self.camera.world_from_camera, float)
+        self.world = CellWorld()
+        self.world.spawn_object(shape, resting_pose(shape, 0.0, 0.35, 0.0))
+        self._park = self.world.finger_pose()
+
+    def close(self) -> None:
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+
+    def intrinsics(self) -> Array:
+        return np.asarray(self.camera.intrinsics(), float)
+
+    def camera_info(self) -> dict:
+        info = self.camera.camera_info()
+        return {k: info[k] for k in ("width", "height", "k", "d", "distortion_model")}
+
+    def render(self, object_pose: Array, finger_pose: Array | None = None) -> np.ndarray:
+        obj = self.world.object
+        base = np.asarray(object_pose, float) @ transform_inverse(obj.inertial_from_body)
+        c = self.world.client
+        c.resetBasePositionAndOrientation(obj.body_id, base[:3, 3].tolist(), matrix_to_quat(base[:3, :3]).tolist())
+        self.world.set_finger_pose(self._park if finger_pose is None else finger_pose, teleport=True)
+        return self.camera.render(self.world)
+
+    def render_sequence(self, sequence: RenderedSequence) -> RenderedSequence:
+        fingers = sequence.finger_poses
+        sequence.images = [
+            self.render(pose, None if fingers is None else fingers[k]) for k, pose in enumerate(sequence.object_poses)
+        ]
+        return sequence
+
+
+def sim_bridge_available() -> bool:
+    try:
+        import sim_bridge.camera  # noqa: F401
+        import sim_bridge.world  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+def make_renderer(shape: ObjectShape, width: int = 640, height: int = 480, source: str = "auto"):
+    """A scene renderer: source "sim" (sim_bridge's camera and world), "pybullet" (this module's
+    own scene) or "auto" (the sim when it is installed)."""
+    if source == "sim" or (source == "auto" and sim_bridge_available()):
+        return SimBridgeSceneRenderer(shape, width, height)
+    return TableSceneRenderer(shape, width, height)
