@@ -16,8 +16,11 @@ setup(
     description="Golem-style kinematics, IK, path planning and push trajectories for the Katana.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": ["planner_node = push_planner.planner_node:main"],
         "pushcell.commands": [],
-        "pushcell.benchmarks": [],
+        "pushcell.benchmarks": [
+            "ik = push_planner.bench:ik_main",
+            "planner = push_planner.bench:planner_main",
+        ],
     },
 )

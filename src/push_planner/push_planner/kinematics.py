@@ -349,9 +349,15 @@ def sim_bridge_urdf_path() -> Path | None:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
     except ImportError:
         return None
+    import os
+    import sys
+
+    # Like a sourced ROS install: the venv prefix is the ament prefix when none is set.
+    if not os.environ.get("AMENT_PREFIX_PATH"):
+        os.environ["AMENT_PREFIX_PATH"] = sys.prefix
     try:
         path = Path(get_package_share_directory("sim_bridge")) / "urdf" / "katana_6m180.urdf"
-    except (PackageNotFoundError, ValueError, LookupError):
+    except (PackageNotFoundError, ValueError, LookupError, OSError):
         return None
     return path if path.is_file() else None
 

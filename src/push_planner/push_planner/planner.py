@@ -54,7 +54,7 @@ class PlannerConfig:
     w_joint: float = 1.0
     w_pos: float = 1.0
     w_rot: float = 0.05
-    home: list[float] = field(default_factory=lambda: [0.0, -1.0, 1.6, 0.8, 0.0])
+    home: list[float] = field(default_factory=lambda: [0.0, -1.57, 1.57, 1.0, 0.0])
     anneal_sweeps: int = 12  # Golem: 500 iterations per waypoint
     anneal_t0: float = 0.1
     anneal_t1: float = 0.01

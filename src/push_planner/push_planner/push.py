@@ -1,0 +1,280 @@
+"""Push trajectories (thesis Sec. 4.5): a planned approach, then a straight-line forward push.
+
+1. Finger orientation: the 5-DOF Katana can only point its last link within the vertical plane
+   through the base axis and the finger, so the finger (frame A) is given an orientation of that
+   family: z of A (along the rod, towards the wrist) tilted up from the horizontal by `tilt`, pointing
+   back towards the base, and x of A horizontal, perpendicular to that plane (q5 = 0 roll). The tilt
+   is chosen per push as the best reachable one: among candidate tilts whose IK succeeds collision
+   free at the pre-push, start, middle and end points of the push, the one with the largest
+   joint-limit margin (or, when the request carries a finger orientation, the feasible tilt closest
+   to that orientation's tilt). The chosen tilt is reported.
+2. Approach movement: the path planner (collision checked, skin) to a pre-push pose
+   `approach_height` above the push start, then a straight descent to the start pose.
+3. Forward push: a straight workspace line from a minimum-jerk velocity profile (Eq. 4.74), turned
+   into joint (position, velocity) pairs by the workspace control mode (Sec. 4.3.3.1): DE IK seeded
+   from the configuration extrapolated from the previous step (population drawn from a Gaussian
+   around it), DLS (Eq. 4.53) for the joint velocities of the desired finger twist.
+The cubic Hermite joint trajectory is then sampled densely and the finger's distance from the line
+is checked against `max_line_error` (1 mm).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from push_planner.collision import ArmCollisionModel
+from push_planner.ik import DifferentialEvolutionIK, damped_least_squares
+from push_planner.kinematics import Array, RevoluteChain
+from push_planner.planner import PathPlanner, PlanningError, PlanResult
+from push_planner.trajectory import JointTrajectoryArrays, concatenate, min_jerk_position, min_jerk_velocity
+
+
+def finger_orientation(position: ArrayLike, tilt: float) -> Array:
+    """Frame A rotation (3x3) for a finger at `position` with the rod tilted `tilt` rad above horizontal."""
+    p = np.asarray(position, dtype=float)
+    radial = np.array([p[0], p[1], 0.0])
+    norm = np.linalg.norm(radial)
+    if norm < 1e-9:
+        raise PlanningError("finger position on the base axis: the finger orientation is undefined")
+    radial /= norm
+    x = np.array([radial[1], -radial[0], 0.0])
+    z = -np.cos(tilt) * radial + np.array([0.0, 0.0, np.sin(tilt)])
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z])
+
+
+def tilt_of_orientation(rotation: ArrayLike) -> float:
+    """Elevation (rad) above the horizontal of frame A's z axis (the rod, towards the wrist)."""
+    z = np.asarray(rotation, dtype=float)[:, 2]
+    return float(np.arcsin(np.clip(z[2], -1.0, 1.0)))
+
+
+@dataclass
+class PushPlan:
+    success: bool
+    message: str
+    trajectory: JointTrajectoryArrays | None = None
+    push_start_index: int = 0
+    push_times: Array = field(default_factory=lambda: np.zeros(0))
+    push_poses: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    tilt: float = float("nan")
+    max_line_error: float = float("nan")
+    approach: PlanResult | None = None
+
+
+@dataclass
+class PushConfig:
+    approach_height: float = 0.05
+    descent_duration: float = 1.0
+    control_period: float = 0.04
+    tilts_deg: tuple[float, ...] = (90.0, 80.0, 70.0, 60.0, 50.0, 40.0, 30.0, 20.0, 10.0)
+    max_line_error: float = 1e-3
+    min_radius: float = 0.08
+    velocity_damping: float = 1e-4
+    local_sigma: float = 0.02
+    table_contact_tolerance: float = 0.002
+
+
+class PushPlanner:
+    """Plans approach + push trajectories for the Katana finger."""
+
+    def __init__(
+        self,
+        chain: RevoluteChain,
+        planner: PathPlanner,
+        ik: DifferentialEvolutionIK | None = None,
+        config: PushConfig | None = None,
+    ) -> None:
+        self.chain = chain
+        self.planner = planner
+        self.config = config or PushConfig()
+        self.ik = ik or DifferentialEvolutionIK(chain, time_limit_s=0.05)
+        self.tracking_ik = DifferentialEvolutionIK(
+            chain, population_size=12, refine_members=2, restart_members=4, max_rounds=6, time_limit_s=0.02
+        )
+        # The finger may touch the table during a push (sphere resting on it): lower the table a little.
+        col = planner.collision
+        table = None if col.table_height is None else col.table_height - self.config.table_contact_tolerance
+        self.push_collision = ArmCollisionModel(
+            chain,
+            col.capsules,
+            col.obstacles,
+            table,
+            [(col.capsules[i].name, col.capsules[j].name) for i, j in col._pairs],
+            skin=0.0,
+            sample_spacing=col.sample_spacing,
+        )
+
+    # -- pieces -------------------------------------------------------------------------------------
+    def _goal(self, position: Array, tilt: float) -> Array:
+        g = np.eye(4)
+        g[:3, :3] = finger_orientation(position, tilt)
+        g[:3, 3] = position
+        return g
+
+    def _ik_free(self, goal: Array, seed_q: Array, collision: ArmCollisionModel) -> tuple[Array | None, str]:
+        ik = self.ik
+        ik.collision_free = collision.is_free
+        try:
+            r = ik.solve(goal, seed_q=seed_q)
+        finally:
+            ik.collision_free = None
+        return (r.q, "") if r.success else (None, r.message)
+
+    def choose_tilt(
+        self, start: Array, end: Array, seed_q: Array, preferred_tilt: float | None = None
+    ) -> tuple[float, Array, Array, str]:
+        """Best reachable tilt for the push; returns (tilt, q_pre, q_start, report)."""
+        c = self.config
+        pre = start + np.array([0.0, 0.0, c.approach_height])
+        mid = 0.5 * (start + end)
+        lo, hi = self.chain.lower, self.chain.upper
+        feasible: list[tuple[float, float, Array, Array]] = []
+        for tilt_deg in c.tilts_deg:
+            tilt = np.radians(tilt_deg)
+            q_pre, _ = self._ik_free(self._goal(pre, tilt), seed_q, self.planner.collision)
+            if q_pre is None:
+                continue
+            q_start, _ = self._ik_free(self._goal(start, tilt), q_pre, self.push_collision)
+            if q_start is None:
+                continue
+            qs = [q_pre, q_start]
+            ok = True
+            for point in (mid, end):
+                q, _ = self._ik_free(self._goal(point, tilt), qs[-1], self.push_collision)
+                if q is None:
+                    ok = False
+                    break
+                qs.append(q)
+            if not ok:
+                continue
+            arr = np.array(qs)
+            margin = float(np.min(np.minimum(arr - lo, hi - arr) / (hi - lo)))
+            feasible.append((tilt, margin, q_pre, q_start))
+        if not feasible:
+            raise PlanningError(
+                "push not reachable: no finger tilt in "
+                f"{list(c.tilts_deg)} deg reaches the pre-push, start, middle and end poses without collision"
+            )
+        if preferred_tilt is not None:
+            best = min(feasible, key=lambda f: abs(f[0] - preferred_tilt))
+            why = f"closest feasible to the requested {np.degrees(preferred_tilt):.1f} deg"
+        else:
+            best = max(feasible, key=lambda f: f[1])
+            why = f"largest joint-limit margin {best[1]:.3f}"
+        report = f"finger tilt {np.degrees(best[0]):.0f} deg above horizontal ({why}; {len(feasible)} feasible)"
+        return best[0], best[2], best[3], report
+
+    def line_trajectory(
+        self, p0: Array, p1: Array, tilt: float, duration: float, q0: Array
+    ) -> tuple[JointTrajectoryArrays, Array, Array]:
+        """Workspace control mode along the straight line p0 -> p1 (Sec. 4.3.3.1, Eq. 4.74 profile).
+
+        Returns the joint trajectory, the stamps and the desired finger poses (4x4).
+        """
+        c = self.config
+        steps = max(2, int(np.ceil(duration / c.control_period)))
+        times = np.linspace(0.0, duration, steps + 1)
+        tau = times / duration
+        delta = p1 - p0
+        positions = p0 + min_jerk_position(tau)[:, None] * delta
+        lin_vel = (min_jerk_velocity(tau) / duration)[:, None] * delta
+        poses = np.array([self._goal(p, tilt) for p in positions])
+        # Angular velocity: the orientation family turns with the azimuth of the finger about z.
+        xy2 = positions[:, 0] ** 2 + positions[:, 1] ** 2
+        yaw_rate = (positions[:, 0] * lin_vel[:, 1] - positions[:, 1] * lin_vel[:, 0]) / xy2
+        twist = np.concatenate([lin_vel, np.zeros((len(times), 2)), yaw_rate[:, None]], axis=1)
+        q = np.zeros((len(times), self.chain.dof))
+        qd = np.zeros_like(q)
+        q_prev = np.asarray(q0, dtype=float)
+        qd_prev = np.zeros(self.chain.dof)
+        dt = times[1] - times[0]
+        for k in range(len(times)):
+            seed = np.clip(q_prev + qd_prev * dt, self.chain.lower, self.chain.upper)  # extrapolation
+            r = self.tracking_ik.solve(poses[k], seed_q=seed, current_q=q_prev, local_sigma=c.local_sigma, rng_seed=k)
+            if not r.success:
+                raise PlanningError(
+                    f"push line not trackable at t = {times[k]:.2f} s (finger {positions[k].round(4).tolist()}): "
+                    + r.message
+                )
+            if k > 0 and np.abs(r.q - q_prev).max() > 0.5:
+                raise PlanningError(f"push line jumps between IK branches at t = {times[k]:.2f} s")
+            jac = self.chain.manipulator_jacobian(r.q)
+            qd[k] = damped_least_squares(jac, twist[k], c.velocity_damping)  # Eq. 4.53
+            q[k] = r.q
+            q_prev, qd_prev = r.q, qd[k]
+        qd[0] = 0.0
+        qd[-1] = 0.0
+        return JointTrajectoryArrays(times, q, qd), times, poses
+
+    def line_error(
+        self, trajectory: JointTrajectoryArrays, p0: Array, p1: Array, samples_per_segment: int = 10
+    ) -> float:
+        """Largest distance (m) of the finger from the segment p0-p1 along the Hermite trajectory."""
+        t = np.linspace(trajectory.times[0], trajectory.times[-1], samples_per_segment * len(trajectory.times))
+        q, _ = trajectory.sample(t)
+        p = self.chain.forward_kinematics(q)[:, :3, 3]
+        d = p1 - p0
+        u = np.clip(((p - p0) @ d) / max(d @ d, 1e-18), 0.0, 1.0)
+        return float(np.linalg.norm(p - (p0 + u[:, None] * d), axis=1).max())
+
+    # -- the whole push ------------------------------------------------------------------------------
+    def plan(
+        self,
+        start_q: ArrayLike,
+        start_position: ArrayLike,
+        direction: ArrayLike,
+        length: float,
+        duration: float,
+        preferred_rotation: ArrayLike | None = None,
+        approach_duration: float = 0.0,
+        seed: int | None = None,
+    ) -> PushPlan:
+        c = self.config
+        try:
+            p0 = np.asarray(start_position, dtype=float)
+            d = np.asarray(direction, dtype=float)
+            if p0.shape != (3,) or not np.all(np.isfinite(p0)):
+                raise PlanningError("push start position must be 3 finite numbers")
+            if d.shape != (3,) or not np.all(np.isfinite(d)):
+                raise PlanningError("push direction must be 3 finite numbers")
+            if not np.isfinite(length) or length <= 0.0:
+                raise PlanningError(f"push length must be a positive finite number (m), got {length}")
+            if not np.isfinite(duration) or duration <= 0.0:
+                raise PlanningError(f"push duration must be a positive finite number (s), got {duration}")
+            norm = np.linalg.norm(d)
+            if norm < 1e-9:
+                raise PlanningError("push direction has zero length")
+            d = d / norm
+            p1 = p0 + length * d
+            for name, p in (("start", p0), ("end", p1)):
+                if np.hypot(p[0], p[1]) < c.min_radius:
+                    raise PlanningError(f"push {name} {p.round(3).tolist()} is too close to the base axis")
+            q_start_now = self.planner.check_configuration(start_q, "start configuration")
+            preferred_tilt = None
+            if preferred_rotation is not None:
+                preferred_tilt = tilt_of_orientation(preferred_rotation)
+            tilt, q_pre, q_push0, report = self.choose_tilt(p0, p1, q_start_now, preferred_tilt)
+            approach = self.planner.plan(q_start_now, q_pre, approach_duration, seed=seed)
+            if not approach.success:
+                raise PlanningError(f"approach to the pre-push pose failed: {approach.message}")
+            pre = p0 + np.array([0.0, 0.0, c.approach_height])
+            descent, _, _ = self.line_trajectory(pre, p0, tilt, c.descent_duration, q_pre)
+            push, push_times, push_poses = self.line_trajectory(p0, p1, tilt, duration, descent.positions[-1])
+            for name, part in (("descent", descent), ("push", push)):
+                if not self.push_collision.path_free(part.positions, 0.002):
+                    raise PlanningError(f"the {name} collides with the table or an obstacle")
+            error = self.line_error(push, p0, p1)
+            if error > c.max_line_error:
+                raise PlanningError(
+                    f"finger leaves the push line by {error * 1000:.2f} mm (> {c.max_line_error * 1000} mm)"
+                )
+        except PlanningError as exc:
+            return PushPlan(False, str(exc))
+        whole = concatenate([approach.trajectory, descent, push])
+        push_start_index = len(approach.trajectory.times) + len(descent.times) - 2
+        message = f"ok: {report}; line error {error * 1000:.3f} mm"
+        return PushPlan(True, message, whole, push_start_index, push_times, push_poses, tilt, error, approach)
