@@ -130,7 +130,8 @@ class PathPlanner:
             raise PlanningError(f"{what} contains NaN or infinite values")
         if not self.chain.within_limits(arr, 1e-6):
             bad = [
-                f"{self.chain.joint_names[i]}={arr[i]:.4f} not in [{self.chain.lower[i]:.4f}, {self.chain.upper[i]:.4f}]"
+                f"{self.chain.joint_names[i]}={arr[i]:.4f} not in "
+                f"[{self.chain.lower[i]:.4f}, {self.chain.upper[i]:.4f}]"
                 for i in range(self.chain.dof)
                 if not self.chain.lower[i] - 1e-6 <= arr[i] <= self.chain.upper[i] + 1e-6
             ]

@@ -215,7 +215,7 @@ def main(args: list[str] | None = None) -> None:
                 point.positions = [float(x) for x in p]
                 point.velocities = [float(x) for x in v]
                 sec = int(np.floor(t))
-                point.time_from_start = Duration(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+                point.time_from_start = Duration(sec=sec, nanosec=round((t - sec) * 1e9) % 1_000_000_000)
                 msg.points.append(point)
             return msg
 
@@ -330,7 +330,7 @@ def main(args: list[str] | None = None) -> None:
                 ps.header.frame_id = "world"
                 sec = int(np.floor(t))
                 ps.header.stamp.sec = sec
-                ps.header.stamp.nanosec = int(round((t - sec) * 1e9)) % 1_000_000_000
+                ps.header.stamp.nanosec = round((t - sec) * 1e9) % 1_000_000_000
                 ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = (float(v) for v in pose[:3, 3])
                 q = matrix_to_quat(pose[:3, :3])
                 ps.pose.orientation.x, ps.pose.orientation.y, ps.pose.orientation.z, ps.pose.orientation.w = (

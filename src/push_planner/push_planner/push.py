@@ -257,7 +257,7 @@ class PushPlanner:
             preferred_tilt = None
             if preferred_rotation is not None:
                 preferred_tilt = tilt_of_orientation(preferred_rotation)
-            tilt, q_pre, q_push0, report = self.choose_tilt(p0, p1, q_start_now, preferred_tilt)
+            tilt, q_pre, _q_push0, report = self.choose_tilt(p0, p1, q_start_now, preferred_tilt)
             approach = self.planner.plan(q_start_now, q_pre, approach_duration, seed=seed)
             if not approach.success:
                 raise PlanningError(f"approach to the pre-push pose failed: {approach.message}")

@@ -7,6 +7,7 @@ ends, which is what the Katana firmware (Eq. 4.65) and ROS 2's joint_trajectory_
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,7 +123,7 @@ def hermite_sample(times: Array, positions: Array, velocities: Array, t: ArrayLi
 def densify(path: Array, max_step: float) -> Array:
     """Insert points on the straight segments so consecutive points differ by <= max_step (inf-norm)."""
     out = [path[0]]
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in itertools.pairwise(path):
         count = max(1, int(np.ceil(np.abs(b - a).max() / max_step)))
         t = np.arange(1, count + 1) / count
         out.extend(a + (b - a) * t[:, None])
