@@ -531,7 +531,11 @@ class FirmwareEmulator:
         self._setpoint = proto.angles_to_counts(clipped) if self._at_limit.any() else np.asarray(counts, float)
 
     def _freeze(self, status: int) -> None:
-        self._hold = self._setpoint.copy()
+        """Hold where the arm is now (measured), drop the buffer."""
+        self._hold = proto.angles_to_counts(self.backend.joint_positions())
+        self._set_setpoint(self._hold)
+        q = proto.counts_to_angles(self._setpoint)
+        self.backend.set_joint_targets(q, np.zeros(N_JOINTS))
         self._setpoint_vel = np.zeros(N_JOINTS)
         if self._current is not None:
             self._last_done = self._current
