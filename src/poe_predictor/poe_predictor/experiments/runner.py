@@ -8,6 +8,7 @@ the cached pool directories, so workers need only the shared file system.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import time
 import traceback
@@ -153,6 +154,7 @@ def run_unit(unit: Unit) -> dict[str, Any]:
         "predict_s": 0.0,
         "error": None,
         "render": None,
+        "worker": _where(),
     }
     try:
         train_pool = load_pool(unit.train_dir, unit.train_count)
@@ -201,6 +203,16 @@ def run_unit(unit: Unit) -> dict[str, Any]:
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["traceback"] = traceback.format_exc(limit=4)
     return result
+
+
+def _where() -> str:
+    """The Dask worker address running this unit, else the local process id."""
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return f"pid {os.getpid()}"
 
 
 class Progress:

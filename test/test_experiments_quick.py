@@ -1,0 +1,84 @@
+"""`pushcell experiment` end to end at the smallest settings: real trial bags from `pushcell sim
+pushes` (cached under cache/trials and reused), real predictors, real files; checks the outputs'
+structure, not their accuracy. One run on local joblib workers, one on a local Dask cluster."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from poe_predictor.experiments import cli
+from poe_predictor.experiments.definitions import EXPERIMENTS
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+ARGS = ["1", "--quick", "--trials", "4", "--folds", "2", "--methods", "global", "lwpr", "--points", "200"]
+
+
+def _check_outputs(out: Path, methods: list[str]) -> dict:
+    with (out / "table.csv").open(newline="") as handle:
+        reader = csv.reader(handle)
+        header = next(reader)
+        rows = list(reader)
+    assert header == ["experiment", "method", "E_av", "E_f", "thesis_E_av", "thesis_E_f"]
+    assert [r[1] for r in rows] == methods and all(r[0] == "1" for r in rows)
+    for row in rows:
+        assert float(row[2]) >= 0.0 and float(row[3]) >= 0.0  # every method produced numbers
+    assert rows[0][4] == "0.0203" and rows[0][5] == "0.0638"  # Table 5.1, single expert
+    table = (out / "table.md").read_text()
+    assert "| 1 | `global` |" in table and "Experiment 1" in table
+    payload = json.loads((out / "results.json").read_text())
+    assert payload["experiments"]["1"]["folds"] == 2
+    assert payload["experiments"]["1"]["sizes"] == [1, 2]  # a two-point convergence curve
+    assert {u["method"] for u in payload["units"]} == set(methods)
+    assert all(u["error"] is None for u in payload["units"]), [u["error"] for u in payload["units"]]
+    assert len(payload["units"]) == 2 * 2 * len(methods)  # folds x sizes x methods
+    assert payload["summary"]["1"]["global"]["2"]["E_av"]["n"] == 4  # every trial predicted once per size
+    assert set(payload["plots"]) == {"fig_5_15.png", "exp1_prediction.png"}
+    for name in payload["plots"]:
+        assert (out / name).read_bytes()[:8] == PNG_MAGIC and (out / name).stat().st_size > 5000
+    assert payload["wall_s"] > 0 and payload["commit"]
+    return payload
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_quick_experiment_1_writes_table_plots_and_json(tmp_path):
+    out = tmp_path / "exp"
+    exe = Path(sys.executable).parent / "pushcell"
+    done = subprocess.run(
+        [str(exe), "experiment", *ARGS, "--out", str(out), "--jobs", "2"], capture_output=True, text=True, timeout=280
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "exp 1 [" in done.stderr and "8/8 100%" in done.stderr  # progress bar
+    _check_outputs(out, ["global", "lwpr"])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_quick_experiment_1_on_a_local_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        out = tmp_path / "dask"
+        code = cli.main([*ARGS, "--out", str(out), "--scheduler", cluster.scheduler_address])
+        assert code == 0
+        payload = _check_outputs(out, ["global", "lwpr"])
+        assert payload["scheduler"] == cluster.scheduler_address
+        # The units really ran on the cluster's worker.
+        workers = set(cluster.scheduler.workers)
+        assert len(workers) == 1 and {u["worker"] for u in payload["units"]} == workers
+
+
+def test_bad_arguments_are_refused_with_the_reason(tmp_path, capsys):
+    assert cli.main(["42", "--out", str(tmp_path)]) == 2
+    assert "experiment: unknown '42'" in capsys.readouterr().err
+    assert cli.main(["1", "--methods", "magic", "--out", str(tmp_path)]) == 2
+    assert "--methods: unknown ['magic']" in capsys.readouterr().err
+    assert set(EXPERIMENTS[1].quick_methods) <= set(EXPERIMENTS[1].methods)
