@@ -9,6 +9,7 @@ are logged and end the running goal with success=false and the reason.
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 import rclpy
@@ -137,8 +138,8 @@ class KatanaDriverNode(Node):
 
     def _publish_joint_state(self) -> None:
         state = self.link.state
-        if state is None:
-            return
+        if state is None or time.monotonic() - state.stamp > 0.5:
+            return  # no fresh encoder reading (link down): publish nothing rather than stale positions
         msg = JointState()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.name = list(JOINT_NAMES)

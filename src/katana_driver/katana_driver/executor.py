@@ -37,7 +37,6 @@ class Motion:
     max_tracking_error: float = 0.0
     progress: float = 0.0
     underruns: int = 0
-    first_state_in_motion: float | None = None
 
     def __post_init__(self) -> None:
         self._index = {sid: k for k, sid in enumerate(self.seg_ids)}
@@ -102,7 +101,7 @@ class TrajectoryExecutor:
         with self._lock:
             active = self._active
             boundary = None
-            if active is not None and not active.done.is_set() and state.status == proto.ST_MOVING:
+            if active is not None and not active.done.is_set() and state.status in (proto.ST_MOVING, proto.ST_UNDERRUN):
                 boundary = self._boundary(active, state)
             if boundary is not None:
                 after_id, q0, v0 = boundary
@@ -165,8 +164,6 @@ class TrajectoryExecutor:
             if m is None or m.done.is_set():
                 return
             if m.owns(state.exec_seg_id):
-                if m.first_state_in_motion is None:
-                    m.first_state_in_motion = state.stamp
                 k = m._index[state.exec_seg_id]
                 commanded, _ = m.segments.evaluate(np.array(k), np.array(float(state.elapsed_ticks)))
                 err = float(np.max(np.abs(commanded - state.positions)))
