@@ -147,11 +147,12 @@ def main(args: list[str] | None = None) -> None:
     import rclpy
     from builtin_interfaces.msg import Duration
     from geometry_msgs.msg import PoseStamped
-    from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.action import ActionClient
     from rclpy.callback_groups import ReentrantCallbackGroup
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -163,16 +164,20 @@ def main(args: list[str] | None = None) -> None:
             super().__init__("planner_node")
             for name, default in PARAMETERS.items():
                 if name == "obstacles":
+                    # An empty list has no type of its own: declare the type (no value = no obstacles).
                     self.declare_parameter(
                         name,
-                        [],
-                        ParameterDescriptor(
-                            type=ParameterType.PARAMETER_DOUBLE_ARRAY, description="cx cy cz hx hy hz per box"
-                        ),
+                        Parameter.Type.DOUBLE_ARRAY,
+                        ParameterDescriptor(description="cx cy cz hx hy hz (m) per obstacle box"),
                     )
                 else:
                     self.declare_parameter(name, default)
-            params = {name: self.get_parameter(name).value for name in PARAMETERS}
+            params = {
+                name: self.get_parameter_or(name, Parameter(name, value=[])).value
+                if name == "obstacles"
+                else self.get_parameter(name).value
+                for name in PARAMETERS
+            }
             if params["obstacles"] is None:
                 params["obstacles"] = []
             self.chain, self.planner, self.ik, self.push = build_libraries(params)
