@@ -35,7 +35,10 @@ Deviations (documented; speed and robustness):
   motion is kept at the identity unless the best candidate lowers E below E(identity).
 - Where the finger is farther than a margin from the object and the object rested in the
   previous step (an approach step), the DE is skipped: q = identity, E = 0 (the minimum up to
-  DE noise). Candidates are parametrised by the twist about the centre of mass in body axes.
+  DE noise). Candidates are parametrised by the twist about the centre of mass in body axes;
+  the DE (population 24, 20 generations) is followed by 10 generations in a box shrunk to a
+  tenth around the best (local refinement), and seeded with the identity, the previous step's
+  motion and the finger's translation.
 - The first step uses v_t-1 = v_t (the object starts at rest).
 """
 
@@ -49,8 +52,7 @@ import numpy as np
 from poe_predictor import representation as rep
 from poe_predictor.differential_evolution import differential_evolution
 from poe_predictor.metrics import sample_volume
-from poe_predictor.prediction import Prediction
-from poe_predictor.regression import validate_push_request
+from poe_predictor.prediction import Prediction, PredictionInputError, validate_push_request
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
@@ -194,28 +196,83 @@ class SimplifiedPhysics:
 class StepResult:
     body_motion: Array  # (4,4)
     energy: float
-    extra_log_density: float  # the experts' log density (physics_poe), 0 for physics alone
+    expert_log_density: float  # the experts' log density (physics_poe), 0 for physics alone
     optimised: bool
 
 
+_DE_PARAMS = (
+    "temperature",
+    "num_particles",
+    "population_size",
+    "generations",
+    "refine_generations",
+    "refine_width",
+    "de_factor",
+    "de_crossover",
+    "max_rotation",
+    "weights",
+    "seed",
+)
+
+
 class _PhysicsRollout:
-    """Shared open-loop rollout: one optimisation per step (Eq. 6.1 / 6.9)."""
+    """Shared open-loop rollout: one minimisation per step (Eq. 6.1, or the product of Eq. 6.9)."""
 
     method = ""
+    _extra_params: tuple[str, ...] = ()
 
-    def _hyper(self) -> dict[str, Any]:
-        raise NotImplementedError
+    def _init_physics(
+        self,
+        temperature: float,
+        num_particles: int,
+        population_size: int,
+        generations: int,
+        refine_generations: int,
+        refine_width: float,
+        de_factor: float,
+        de_crossover: float,
+        max_rotation: float,
+        weights: dict[str, float] | None,
+        seed: int,
+    ) -> None:
+        self.temperature = temperature
+        self.num_particles = num_particles
+        self.population_size = population_size
+        self.generations = generations
+        self.refine_generations = refine_generations
+        self.refine_width = refine_width
+        self.de_factor = de_factor
+        self.de_crossover = de_crossover
+        self.max_rotation = max_rotation
+        self.weights = dict(weights) if weights is not None else asdict(EnergyWeights())
+        self.seed = seed
 
-    def _check_common(self) -> None:
-        if not self.temperature > 0.0:
-            raise ValueError(f"temperature: must be positive, got {self.temperature}")
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        params = {name: getattr(self, name) for name in (*_DE_PARAMS, *self._extra_params)}
+        params["weights"] = dict(self.weights)
+        return params
 
-    def _extra_terms(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
+    def set_params(self, **params: Any) -> _PhysicsRollout:
+        for name, value in params.items():
+            if name not in (*_DE_PARAMS, *self._extra_params):
+                raise ValueError(f"{type(self).__name__}: unknown hyper-parameter {name!r}")
+            setattr(self, name, value)
+        return self
+
+    def _check_params(self) -> None:
+        if not (isinstance(self.temperature, (int, float)) and self.temperature > 0.0):
+            raise PredictionInputError(f"temperature: must be positive, got {self.temperature}")
+        unknown = set(self.weights) - set(asdict(EnergyWeights()))
+        if unknown:
+            raise ValueError(f"weights: unknown work terms {sorted(unknown)}")
+
+    # Hooks for the product with experts (physics_poe).
+
+    def _check_shape(self, shape: ObjectShape) -> None:
         return None
 
-    @staticmethod
-    def _extra_log_density(terms: Any, body_twists: Array) -> Array:
-        return np.zeros(len(body_twists))
+    def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
+        return None
 
     def _solve_step(
         self,
@@ -225,26 +282,23 @@ class _PhysicsRollout:
         a: Array,
         a1: Array,
         rng: np.random.Generator,
-        extra: Any,
+        product: Any,
     ) -> StepResult:
         identity = np.eye(4)[None]
-        rest = np.allclose(b, b_prev, atol=1e-12)
-        finger_step = float(np.linalg.norm(a1[:3, 3] - a[:3, 3]))
-        margin = 2.0 * finger_step + 0.005
-        gap = float(rep.finger_surface_distance(physics.shape, a1[:3, 3], b))
-        if extra is None and rest and gap > margin and physics.ground_depth(b[None])[0] == 0.0:
-            return StepResult(np.eye(4), 0.0, 0.0, False)
-
         step_terms = physics.step_terms(b, b_prev, a1)
+        com_to_body = rb.adjoint(physics.com_frame)  # body twist = Ad_{T_c} (twist about the COM)
+
+        def expert_log_density(body_twists: Array) -> Array:
+            return product.log_density(body_twists) if product is not None else np.zeros(len(body_twists))
 
         def objective(x: Array) -> Array:
-            motions = physics.body_motions(x)
-            e = step_terms(motions)["energy"]
-            cost = e / self.temperature
-            if extra is not None:
-                cost = cost - self._extra_log_density(extra, rep.transform_to_twist(motions))
+            # -log of the product of Eq. 6.9: E/kT - sum of the experts' log densities.
+            cost = step_terms(physics.body_motions(x))["energy"] / self.temperature
+            if product is not None:
+                cost = cost - expert_log_density(x @ com_to_body.T)
             return cost
 
+        finger_step = float(np.linalg.norm(a1[:3, 3] - a[:3, 3]))
         trans = 2.0 * finger_step + 0.002
         bound = np.array([trans] * 3 + [self.max_rotation] * 3)
         # Warm start: identity, the previous motion (momentum), the finger's translation.
@@ -276,18 +330,22 @@ class _PhysicsRollout:
                 crossover=self.de_crossover,
                 initial_population=result.population[np.argsort(result.fitness)[: self.population_size // 2]],
             )
-        best = physics.body_motions(result.x[None])[0]
-        e_identity = step_terms(identity)["energy"][0]
-        cost_identity = e_identity / self.temperature
-        if extra is not None:
-            cost_identity -= self._extra_log_density(extra, np.zeros((1, 6)))[0]
-        if cost_identity <= result.fun:
-            best = np.eye(4)
-        energy = float(step_terms(best[None])["energy"][0])
-        extra_ld = 0.0
-        if extra is not None:
-            extra_ld = float(self._extra_log_density(extra, rep.transform_to_twist(best[None]))[0])
-        return StepResult(best, energy, extra_ld, True)
+        best_x = result.x
+        if objective(np.zeros((1, 6)))[0] <= result.fun:  # keep the object still unless moving is better
+            best_x = np.zeros(6)
+        best = physics.body_motions(best_x[None])
+        energy = float(step_terms(best)["energy"][0])
+        expert_ld = float(expert_log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
+        del identity
+        return StepResult(best[0], energy, expert_ld, True)
+
+    def _at_rest_step(self, physics: SimplifiedPhysics, b: Array, b_prev: Array, a: Array, a1: Array) -> bool:
+        """An approach step the DE can skip: the object rested in the previous step, stands on the
+        table without penetrating it, and the finger stays farther than a margin from it."""
+        if not np.allclose(b, b_prev, atol=1e-12) or physics.ground_depth(b[None])[0] > 0.0:
+            return False
+        margin = 2.0 * float(np.linalg.norm(a1[:3, 3] - a[:3, 3])) + 0.005
+        return float(rep.finger_surface_distance(physics.shape, a1[:3, 3], b)) > margin
 
     def predict(
         self,
@@ -298,10 +356,11 @@ class _PhysicsRollout:
         *,
         num_modes: int = 0,
     ) -> Prediction:
-        """Open-loop prediction: the object poses (T,7) at the finger stamps; log_densities are
-        the steps' unnormalised Boltzmann log densities -E/kT (log Z dropped), plus the experts'
-        log densities for physics_poe."""
-        self._check_common()
+        """Open-loop prediction: the object poses (T,7) at the finger stamps. log_densities are
+        each step's unnormalised log density: -E/kT (Eq. 6.7 with log Z dropped), plus the
+        experts' log densities for physics_poe. After the call, last_energies_ (T,) holds the
+        energies and optimised_steps_ the number of steps the DE ran."""
+        self._check_params()
         pose0, _, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
         self._check_shape(shape)
         physics = SimplifiedPhysics(shape, self.num_particles, EnergyWeights(**self.weights), seed=self.seed)
@@ -314,24 +373,31 @@ class _PhysicsRollout:
         self.optimised_steps_ = 0
         for t in range(len(a) - 1):
             b_prev = b[t - 1] if t > 0 else b[t]
-            extra = self._extra_terms(shape, b[t], a[t], a[t + 1])
-            step = self._solve_step(physics, b[t], b_prev, a[t], a[t + 1], rng, extra)
-            b[t + 1] = b[t] @ step.body_motion
-            log_densities[t + 1] = -step.energy / self.temperature + step.extra_log_density
+            product = self._step_product(shape, b[t], a[t], a[t + 1])
+            if product is False or self._at_rest_step(physics, b[t], b_prev, a[t], a[t + 1]):
+                b[t + 1] = b[t]  # q = identity, E = 0
+                continue
+            step = self._solve_step(physics, b[t], b_prev, a[t], a[t + 1], rng, product)
+            b[t + 1] = _orthonormalise(b[t] @ step.body_motion)
+            log_densities[t + 1] = -step.energy / self.temperature + step.expert_log_density
             self.last_energies_[t + 1] = step.energy
-            self.optimised_steps_ += int(step.optimised)
+            self.optimised_steps_ += 1
         poses = rb.matrix_to_pose_vector(b)
         modes = [(1.0, poses.copy())] if num_modes > 0 else []
         return Prediction(object_poses=poses, log_densities=log_densities, modes=modes)
 
-    def _check_shape(self, shape: ObjectShape) -> None:
-        return None
+
+def _orthonormalise(t: Array) -> Array:
+    u, _, vt = np.linalg.svd(t[:3, :3])
+    out = t.copy()
+    out[:3, :3] = u @ vt
+    return out
 
 
 class PhysicsPredictor(_PhysicsRollout):
     """Chapter 6 simplified physics alone ("physics"). fit() learns nothing: it only checks the
-    trials and remembers their shape kinds (no temperature calibration); the temperature only
-    scales the reported log densities, the predicted motion is the energy minimum."""
+    trials (no temperature calibration); the predicted motion is the energy minimum and the
+    temperature only scales the reported log densities. Works for any shape kind."""
 
     method = "physics"
 
@@ -349,49 +415,182 @@ class PhysicsPredictor(_PhysicsRollout):
         weights: dict[str, float] | None = None,
         seed: int = 0,
     ) -> None:
-        self.temperature = temperature
-        self.num_particles = num_particles
-        self.population_size = population_size
-        self.generations = generations
-        self.refine_generations = refine_generations
-        self.refine_width = refine_width
-        self.de_factor = de_factor
-        self.de_crossover = de_crossover
-        self.max_rotation = max_rotation
-        self.weights = dict(weights) if weights is not None else asdict(EnergyWeights())
-        self.seed = seed
-
-    def get_params(self) -> dict[str, Any]:
-        return {
-            "temperature": self.temperature,
-            "num_particles": self.num_particles,
-            "population_size": self.population_size,
-            "generations": self.generations,
-            "refine_generations": self.refine_generations,
-            "refine_width": self.refine_width,
-            "de_factor": self.de_factor,
-            "de_crossover": self.de_crossover,
-            "max_rotation": self.max_rotation,
-            "weights": dict(self.weights),
-            "seed": self.seed,
-        }
+        self._init_physics(
+            temperature,
+            num_particles,
+            population_size,
+            generations,
+            refine_generations,
+            refine_width,
+            de_factor,
+            de_crossover,
+            max_rotation,
+            weights,
+            seed,
+        )
 
     def fit(self, trials: list[Trial]) -> PhysicsPredictor:
         for trial in trials:
             if not isinstance(trial, Trial):
                 raise ValueError(f"trials: expected Trial objects, got {type(trial).__name__}")
-        self.shape_kinds_ = sorted({t.shape.kind for t in trials})
+        self._check_params()
         return self
 
     def get_state(self) -> tuple[dict[str, Array], dict[str, Any]]:
-        return {}, {
-            "method": self.method,
-            "params": self.get_params(),
-            "shape_kinds": getattr(self, "shape_kinds_", []),
-        }
+        return {}, {"method": self.method, "shape_kind": None, "hyper_parameters": self.get_params()}
 
     @classmethod
     def from_state(cls, arrays: dict[str, Array], meta: dict[str, Any]) -> PhysicsPredictor:
-        predictor = cls(**meta["params"])
-        predictor.shape_kinds_ = list(meta.get("shape_kinds", []))
+        if meta.get("method") != cls.method:
+            raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
+        return cls(**meta["hyper_parameters"])
+
+
+class PhysicsPoEPredictor(_PhysicsRollout):
+    """Eq. 6.9 ("physics_poe"): the Boltzmann density of the simplified physics in place of the
+    global expert, times the learned local contact expert and the shape-contact experts.
+
+    fit() learns those experts exactly as the PoE helper's PoEPredictor("poe") does (contact-phase
+    samples, its rest-sample limit and shape-expert bandwidths; its global expert is discarded).
+    Prediction per step: the object rests until the finger touches it (Sec. 5.2.1); then the
+    motion minimises E(q)/kT - sum_k log p_k(q) by DE. Low temperature: the physics dominates;
+    high temperature: the experts do (Sec. 6.2.2). KDE hyper-parameters as PoEPredictor's.
+    """
+
+    method = "physics_poe"
+    _extra_params = (
+        "bandwidth_scale",
+        "d_max",
+        "max_neighbours",
+        "min_neighbours",
+        "rest_fraction",
+        "shape_bandwidth_scale",
+        "touch_tolerance",
+    )
+
+    def __init__(
+        self,
+        temperature: float = 0.01,
+        num_particles: int = 300,
+        population_size: int = 24,
+        generations: int = 20,
+        refine_generations: int = 10,
+        refine_width: float = 0.1,
+        de_factor: float = 0.5,
+        de_crossover: float = 0.9,
+        max_rotation: float = 0.25,
+        weights: dict[str, float] | None = None,
+        seed: int = 0,
+        bandwidth_scale: float = 1.0,
+        d_max: float = 16.0,
+        max_neighbours: int = 48,
+        min_neighbours: int = 4,
+        rest_fraction: float = 0.2,
+        shape_bandwidth_scale: float = 4.0,
+        touch_tolerance: float = rep.TOUCH_TOLERANCE,
+    ) -> None:
+        self._init_physics(
+            temperature,
+            num_particles,
+            population_size,
+            generations,
+            refine_generations,
+            refine_width,
+            de_factor,
+            de_crossover,
+            max_rotation,
+            weights,
+            seed,
+        )
+        self.bandwidth_scale = bandwidth_scale
+        self.d_max = d_max
+        self.max_neighbours = max_neighbours
+        self.min_neighbours = min_neighbours
+        self.rest_fraction = rest_fraction
+        self.shape_bandwidth_scale = shape_bandwidth_scale
+        self.touch_tolerance = touch_tolerance
+
+    def _poe_params(self) -> dict[str, Any]:
+        return {
+            "bandwidth_scale": self.bandwidth_scale,
+            "d_max": self.d_max,
+            "max_neighbours": self.max_neighbours,
+            "min_neighbours": self.min_neighbours,
+            "rest_fraction": self.rest_fraction,
+            "shape_bandwidth_scale": self.shape_bandwidth_scale,
+            "touch_tolerance": self.touch_tolerance,
+            "seed": self.seed,
+        }
+
+    def fit(self, trials: list[Trial]) -> PhysicsPoEPredictor:
+        from poe_predictor.product_of_experts import PoEPredictor
+
+        self._check_params()
+        poe = PoEPredictor(**self._poe_params()).fit(list(trials))
+        self.shape_kind_ = poe.shape_kind_
+        self.experts_ = [e for e in poe.experts_ if not e.name.startswith("global")]  # local + shapes
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "experts_"):
+            raise RuntimeError(f"{type(self).__name__}: not fitted (call fit or load a model)")
+
+    def _check_shape(self, shape: ObjectShape) -> None:
+        self._check_fitted()
+        if shape.kind != self.shape_kind_:
+            raise PredictionInputError(
+                f"shape: the model was learned for kind {self.shape_kind_!r}, the request is a {shape.kind!r}"
+            )
+
+    def predict(self, *args: Any, **kwargs: Any) -> Prediction:
+        self._in_contact = False
+        return super().predict(*args, **kwargs)
+
+    def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
+        """The experts' product for the step (neighbours found once), or False in the approach phase."""
+        from poe_predictor.experts import StepContext
+        from poe_predictor.product_of_experts import ProductDensity
+
+        if not self._in_contact:
+            self._in_contact = bool(rep.touching_next(shape, a1, b, self.touch_tolerance))
+        if not self._in_contact:
+            return False
+        context = StepContext(shape, b, a, a1)
+        terms = [term for expert in self.experts_ for term in expert.prepare(context)]
+        return ProductDensity(terms) if terms else None
+
+    def get_state(self) -> tuple[dict[str, Array], dict[str, Any]]:
+        self._check_fitted()
+        arrays: dict[str, Array] = {}
+        for i, expert in enumerate(self.experts_):
+            arrays.update(expert.get_state(f"e{i}_"))
+        meta = {
+            "method": self.method,
+            "shape_kind": self.shape_kind_,
+            "hyper_parameters": self.get_params(),
+            "experts": [{"name": e.name, "samples": int(e.kde.n_samples)} for e in self.experts_],
+        }
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, Array], meta: dict[str, Any]) -> PhysicsPoEPredictor:
+        from poe_predictor.experts import make_experts
+
+        if meta.get("method") != cls.method:
+            raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
+        predictor = cls(**meta["hyper_parameters"])
+        predictor.shape_kind_ = str(meta["shape_kind"])
+        kde_params = {
+            k: predictor._poe_params()[k] for k in ("bandwidth_scale", "d_max", "max_neighbours", "min_neighbours")
+        }
+        experts = [e for e in make_experts("poe", predictor.shape_kind_, kde_params) if not e.name.startswith("global")]
+        names = [e["name"] for e in meta.get("experts", [])]
+        if names != [e.name for e in experts]:
+            raise ValueError(f"model state: experts {names} do not match method {cls.method!r}")
+        for i, expert in enumerate(experts):
+            try:
+                expert.set_state(arrays, f"e{i}_")
+            except KeyError as exc:
+                raise ValueError(f"model state: missing array {exc.args[0]!r}") from exc
+        predictor.experts_ = experts
         return predictor

@@ -27,50 +27,12 @@ from sklearn.neighbors import KNeighborsRegressor
 
 from poe_predictor import representation as rep
 from poe_predictor.lwpr import LWPR
-from poe_predictor.prediction import Prediction
+from poe_predictor.prediction import Prediction, PredictionInputError, validate_push_request
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
 
 Array = np.ndarray
-
-
-def validate_push_request(
-    shape: ObjectShape, initial_object_pose: Array, finger_stamps_ns: Array, finger_poses: Array
-) -> tuple[Array, Array, Array]:
-    """Check a prediction request; returns (initial pose (7,), stamps (T,), finger poses (T,7)).
-
-    Raises ValueError naming the problem: not an ObjectShape, NaN or non-unit quaternions, an
-    empty trajectory, stamps that do not match the poses or are not strictly increasing.
-    """
-    if not isinstance(shape, ObjectShape):
-        raise ValueError(f"shape: expected an ObjectShape, got {type(shape).__name__}")
-    pose0 = np.asarray(initial_object_pose, dtype=float)
-    if pose0.shape != (7,):
-        raise ValueError(f"initial_object_pose: expected 7 numbers, got shape {pose0.shape}")
-    if not np.all(np.isfinite(pose0)):
-        raise ValueError("initial_object_pose: contains NaN or infinite values")
-    if not rb.is_unit_quaternion(pose0[3:]):
-        raise ValueError("initial_object_pose: quaternion is not of unit norm")
-    poses = np.asarray(finger_poses, dtype=float)
-    if poses.ndim != 2 or poses.shape[1] != 7:
-        raise ValueError(f"finger_poses: expected shape (T, 7), got {poses.shape}")
-    if len(poses) == 0:
-        raise ValueError("finger_poses: empty finger trajectory")
-    if not np.all(np.isfinite(poses)):
-        raise ValueError("finger_poses: contains NaN or infinite values")
-    if not rb.is_unit_quaternion(poses[:, 3:]):
-        raise ValueError("finger_poses: quaternions are not of unit norm")
-    stamps = np.asarray(finger_stamps_ns).astype(np.int64)
-    if stamps.shape != (len(poses),):
-        raise ValueError(f"finger_stamps_ns: {stamps.shape} stamps for {len(poses)} finger poses")
-    if np.any(np.diff(stamps) <= 0):
-        raise ValueError("finger_stamps_ns: not strictly increasing")
-    pose0 = pose0.copy()
-    pose0[3:] = rb.quat_normalize(pose0[3:])
-    poses = poses.copy()
-    poses[:, 3:] = rb.quat_normalize(poses[:, 3:])
-    return pose0, stamps, poses
 
 
 def regression_inputs(finger_t: Array, finger_t1: Array, object_t: Array) -> Array:
@@ -84,6 +46,12 @@ def regression_inputs(finger_t: Array, finger_t1: Array, object_t: Array) -> Arr
         ],
         axis=-1,
     )
+
+
+def _single_kind(kinds: list[str]) -> str:
+    if len(set(kinds)) != 1:
+        raise ValueError(f"fit: trials of several shape kinds {sorted(set(kinds))}; learn one model per kind")
+    return kinds[0]
 
 
 def training_pairs(trials: list[Trial]) -> tuple[Array, Array, list[str]]:
@@ -123,7 +91,7 @@ class _RegressionPredictor:
     def _remember_training(self, y: Array, kinds: list[str]) -> None:
         self.y_min_ = y.min(axis=0)
         self.y_max_ = y.max(axis=0)
-        self.shape_kinds_ = list(kinds)
+        self.shape_kind_ = _single_kind(kinds)
 
     def predict(
         self,
@@ -137,8 +105,10 @@ class _RegressionPredictor:
         """Predicted object poses (T,7) at the finger stamps, open loop from the initial pose."""
         self._check_fitted()
         pose0, _, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
-        if shape.kind not in self.shape_kinds_:
-            raise ValueError(f"shape.kind: model learned for {self.shape_kinds_}, got {shape.kind!r}")
+        if shape.kind != self.shape_kind_:
+            raise PredictionInputError(
+                f"shape: the model was learned for kind {self.shape_kind_!r}, the request is a {shape.kind!r}"
+            )
         a = rep.as_matrices(fingers)
         b = np.empty_like(a)
         b[0] = rb.pose_vector_to_matrix(pose0)
@@ -160,13 +130,16 @@ class _RegressionPredictor:
     def _base_meta(self) -> dict[str, Any]:
         return {
             "method": self.method,
-            "shape_kinds": list(self.shape_kinds_),
+            "shape_kind": self.shape_kind_,
+            "hyper_parameters": self.get_params(),
             "y_min": self.y_min_.tolist(),
             "y_max": self.y_max_.tolist(),
         }
 
     def _restore_base(self, meta: dict[str, Any]) -> None:
-        self.shape_kinds_ = list(meta["shape_kinds"])
+        if meta.get("method") != self.method:
+            raise ValueError(f"model state: method {meta.get('method')!r} is not {self.method!r}")
+        self.shape_kind_ = str(meta["shape_kind"])
         self.y_min_ = np.asarray(meta["y_min"], dtype=float)
         self.y_max_ = np.asarray(meta["y_max"], dtype=float)
 
@@ -216,7 +189,7 @@ class LWPRPredictor(_RegressionPredictor):
         self.max_receptive_fields = max_receptive_fields
         self.seed = seed
 
-    def get_params(self) -> dict[str, Any]:
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
         return {
             "init_D_contact": self.init_D_contact,
             "init_D_other": self.init_D_other,
@@ -258,10 +231,11 @@ class LWPRPredictor(_RegressionPredictor):
             self.model_ = self._make_lwpr().partial_fit(x, y)
             self._remember_training(y, kinds)
         else:
+            if _single_kind(kinds) != self.shape_kind_:
+                raise ValueError(f"partial_fit: model learned for {self.shape_kind_!r}, trials are {kinds[0]!r}")
             self.model_.partial_fit(x, y)
             self.y_min_ = np.minimum(self.y_min_, y.min(axis=0))
             self.y_max_ = np.maximum(self.y_max_, y.max(axis=0))
-            self.shape_kinds_ = sorted(set(self.shape_kinds_) | set(kinds))
         return self
 
     def _regressor_predict(self, x: Array) -> Array:
@@ -271,12 +245,12 @@ class LWPRPredictor(_RegressionPredictor):
         self._check_fitted()
         arrays, lwpr_meta = self.model_.get_state()
         meta = self._base_meta()
-        meta.update({"params": self.get_params(), "lwpr": lwpr_meta})
+        meta["lwpr"] = lwpr_meta
         return {f"lwpr_{k}": v for k, v in arrays.items()}, meta
 
     @classmethod
     def from_state(cls, arrays: dict[str, Array], meta: dict[str, Any]) -> LWPRPredictor:
-        predictor = cls(**meta["params"])
+        predictor = cls(**meta["hyper_parameters"])
         lwpr_arrays = {k[len("lwpr_") :]: v for k, v in arrays.items() if k.startswith("lwpr_")}
         predictor.model_ = LWPR.from_state(lwpr_arrays, meta["lwpr"])
         predictor._restore_base(meta)
@@ -294,7 +268,7 @@ class KNNPredictor(_RegressionPredictor):
         self.weights = weights
         self.seed = seed  # k-NN is deterministic; kept for the common constructor signature
 
-    def get_params(self) -> dict[str, Any]:
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
         return {"n_neighbors": self.n_neighbors, "weights": self.weights, "seed": self.seed}
 
     def _fit_arrays(self, x: Array, y: Array) -> None:
@@ -319,7 +293,6 @@ class KNNPredictor(_RegressionPredictor):
     def get_state(self) -> tuple[dict[str, Array], dict[str, Any]]:
         self._check_fitted()
         meta = self._base_meta()
-        meta["params"] = self.get_params()
         return {"knn_x": self.x_train_.copy(), "knn_y": self.y_train_.copy()}, meta
 
     @classmethod
@@ -330,7 +303,7 @@ class KNNPredictor(_RegressionPredictor):
         x, y = np.asarray(arrays["knn_x"], float), np.asarray(arrays["knn_y"], float)
         if x.ndim != 2 or x.shape[1] != 18 or y.shape != (len(x), 6):
             raise ValueError(f"KNN state: arrays of shapes {x.shape}, {y.shape}, expected (n, 18), (n, 6)")
-        predictor = cls(**meta["params"])
+        predictor = cls(**meta["hyper_parameters"])
         predictor._fit_arrays(x, y)
         predictor._restore_base(meta)
         return predictor

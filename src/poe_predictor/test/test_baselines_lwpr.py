@@ -1,0 +1,123 @@
+"""LWPR (Vijayakumar et al. 2005) on known functions: learns, improves with data, saves/loads, is seeded."""
+
+import numpy as np
+import pytest
+
+from poe_predictor.lwpr import LWPR
+
+
+def smooth_2d(x: np.ndarray) -> np.ndarray:
+    return np.sin(2.0 * x[:, 0]) * np.cos(1.5 * x[:, 1]) + 0.5 * x[:, 0] ** 2
+
+
+def nmse(pred: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.mean((pred - truth) ** 2) / np.var(truth))
+
+
+@pytest.fixture(scope="module")
+def data_2d():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (1500, 2))
+    y = smooth_2d(x) + rng.normal(0, 0.02, len(x))
+    xt = rng.uniform(-1, 1, (500, 2))
+    return x, y, xt, smooth_2d(xt)
+
+
+def test_learns_smooth_2d_function_and_improves_with_data(data_2d):
+    x, y, xt, yt = data_2d
+    errors = []
+    for n in (60, 1500):
+        model = LWPR(init_D=50.0, update_D=False, norm_in=1.0, norm_out=1.0, n_passes=3, seed=0).fit(x[:n], y[:n])
+        errors.append(nmse(model.predict(xt), yt))
+    assert errors[1] < 0.005, errors
+    assert errors[1] < 0.2 * errors[0], errors
+    assert model.predict(xt).shape == (500,)  # 1-D target -> 1-D prediction
+
+
+def test_local_linear_models_fit_a_linear_function_almost_exactly():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1, 1, (400, 3))
+    coef = np.array([2.0, -3.0, 0.5])
+    model = LWPR(init_D=4.0, update_D=False, norm_in=1.0, norm_out=1.0, init_projections=3, n_passes=3)
+    model.fit(x, 1.0 + x @ coef)
+    xt = rng.uniform(-0.8, 0.8, (100, 3))
+    assert nmse(model.predict(xt), 1.0 + xt @ coef) < 1e-3
+
+
+def test_distance_metric_adaptation_changes_fields_and_keeps_accuracy(data_2d):
+    x, y, xt, yt = data_2d
+    model = LWPR(init_D=10.0, update_D=True, norm_in=1.0, norm_out=1.0, n_passes=3, seed=0).fit(x, y)
+    d = np.einsum("kii->ki", model.M_[: model._K]) ** 2
+    assert not np.allclose(d, 10.0)  # the metrics moved away from init_D
+    assert nmse(model.predict(xt), yt) < 0.05
+
+
+def synthetic_18d(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """18-D inputs of which 4 matter (a low-dimensional manifold in a high-dimensional space), 6 outputs."""
+    x = rng.uniform(-1, 1, (n, 18))
+    a, b, c, d = x[:, 0], x[:, 3], x[:, 7], x[:, 12]
+    y = np.stack(
+        [np.sin(a) + 0.5 * b, a * b, np.cos(c) - d, 0.3 * a + 0.2 * c**2, np.tanh(b + d), 0.5 * a - 0.5 * d], axis=1
+    )
+    return x, y
+
+
+def test_learns_an_18d_to_6d_mapping():
+    rng = np.random.default_rng(2)
+    x, y = synthetic_18d(2500, rng)
+    xt, yt = synthetic_18d(400, rng)
+    relevant = np.full(18, 0.01)
+    relevant[[0, 3, 7, 12]] = 4.0  # small fields where the function varies, wide elsewhere
+    small = LWPR(init_D=relevant, update_D=False, norm_in=1.0, norm_out=1.0, n_passes=1, seed=0).fit(x[:150], y[:150])
+    model = LWPR(init_D=relevant, update_D=False, norm_in=1.0, norm_out=1.0, n_passes=2, seed=0).fit(x, y)
+    pred = model.predict(xt)
+    assert pred.shape == (400, 6)
+    errors = [nmse(pred[:, j], yt[:, j]) for j in range(6)]
+    assert max(errors) < 0.15 and np.mean(errors) < 0.05, errors
+    small_errors = [nmse(small.predict(xt)[:, j], yt[:, j]) for j in range(6)]
+    assert np.mean(errors) < np.mean(small_errors)
+
+
+def test_partial_fit_is_online_fit_without_shuffle(data_2d):
+    x, y, xt, _ = data_2d
+    batch = LWPR(init_D=10.0, norm_in=1.0, norm_out=1.0, shuffle=False).fit(x[:300], y[:300])
+    online = LWPR(init_D=10.0, norm_in=1.0, norm_out=1.0)
+    for start in range(0, 300, 50):
+        online.partial_fit(x[start : start + 50], y[start : start + 50])
+    np.testing.assert_allclose(online.predict(xt), batch.predict(xt), rtol=1e-12, atol=1e-12)
+
+
+def test_state_round_trip_gives_identical_predictions(data_2d):
+    x, y, xt, _ = data_2d
+    model = LWPR(init_D=10.0, norm_in=1.0, norm_out=1.0, seed=3).fit(x[:400], y[:400])
+    arrays, meta = model.get_state()
+    assert all(isinstance(v, np.ndarray) and v.dtype != object for v in arrays.values())
+    import json
+
+    restored = LWPR.from_state(arrays, json.loads(json.dumps(meta)))
+    np.testing.assert_array_equal(restored.predict(xt), model.predict(xt))
+    restored.partial_fit(x[400:450], y[400:450])  # can keep learning after loading
+    model.partial_fit(x[400:450], y[400:450])
+    np.testing.assert_array_equal(restored.predict(xt), model.predict(xt))
+
+
+def test_same_seed_same_model_and_other_seed_differs(data_2d):
+    x, y, xt, _ = data_2d
+    a = LWPR(init_D=10.0, norm_in=1.0, norm_out=1.0, seed=5).fit(x[:300], y[:300]).predict(xt)
+    b = LWPR(init_D=10.0, norm_in=1.0, norm_out=1.0, seed=5).fit(x[:300], y[:300]).predict(xt)
+    c = LWPR(init_D=10.0, norm_in=1.0, norm_out=1.0, seed=6).fit(x[:300], y[:300]).predict(xt)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)  # the presentation order differs
+
+
+def test_bad_input_is_rejected():
+    model = LWPR()
+    with pytest.raises(RuntimeError, match="before fit"):
+        model.predict(np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="NaN"):
+        model.fit(np.array([[np.nan, 0.0]]), np.array([1.0]))
+    with pytest.raises(ValueError, match="init_D"):
+        LWPR(init_D=-1.0).fit(np.zeros((3, 2)), np.zeros(3))
+    model = LWPR(init_D=1.0).fit(np.random.default_rng(0).normal(size=(20, 2)), np.zeros(20))
+    with pytest.raises(ValueError, match="shape"):
+        model.predict(np.zeros((1, 3)))
