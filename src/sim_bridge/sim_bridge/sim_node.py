@@ -221,11 +221,12 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        cell = getattr(node, "cell", None)
         if node is not None:
-            node.cell.close()
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()
+        if cell is not None:
+            cell.close()
     return 0
 
 
