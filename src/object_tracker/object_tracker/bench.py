@@ -62,7 +62,7 @@ def run_sequence(seq, width: int, height: int, source: str) -> dict:
         renderer.close()
     symmetries = body_symmetries(seq.shape)
     tracker.initialize(seq.images[0], seq.object_poses[0])
-    pos, rot, times, lost, static = [], [], [], [], []
+    pos, rot, times, lost, static, rot_identity = [], [], [], [], [], []
     for k, image in enumerate(seq.images):
         t0 = time.perf_counter()
         result = tracker.update(image)
@@ -77,6 +77,7 @@ def run_sequence(seq, width: int, height: int, source: str) -> dict:
         p, r = pose_errors(result.pose, truth, symmetries)
         pos.append(p)
         rot.append(r)
+        rot_identity.append(pose_errors(result.pose, truth, [np.eye(4)])[1])
         lost.append(p > LOST_MM or r > LOST_DEG)
     pos_a, rot_a = np.array(pos), np.array(rot)
     out = {
@@ -87,6 +88,7 @@ def run_sequence(seq, width: int, height: int, source: str) -> dict:
         "ms_per_frame_median": float(np.median(times)),
         "frames_lost": int(np.sum(lost)),
         "static_pos_err_mm_mean": float(np.mean(static)),
+        "rot_err_deg_mean_without_symmetry": float(np.mean(rot_identity)) if rot_identity else None,
         "_pos": pos_a,
         "_rot": rot_a,
         "_times": times,

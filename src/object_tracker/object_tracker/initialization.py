@@ -34,8 +34,9 @@ class RestingPoseSearch:
         yaw_step_deg: float = 15.0,
         work_width: int = 160,
         colour_threshold: float = 35.0,
-        candidates: int = 6,
+        candidates: int = 10,
         near_radius: float = 0.2,
+        residual_weight: float = 0.2,
     ) -> None:
         self.shape = shape
         self.camera = camera
@@ -46,6 +47,7 @@ class RestingPoseSearch:
         self.yaws = np.radians(np.arange(0.0, 360.0, yaw_step_deg))
         self.colour_threshold = colour_threshold
         self.candidates = candidates
+        self.residual_weight = residual_weight
         self.near_radius = near_radius
         self.rest_poses = shape.stable_resting_poses()
         com = shape.center_of_mass()
@@ -162,9 +164,13 @@ class RestingPoseSearch:
         radii = (0.05, 0.035, *self.tracker.settings.radii)
         for pose in chosen:
             refined, conf = self.tracker.refine(image, pose, radii=radii, planar_rounds=len(radii))
-            if best is None or conf > best[1]:
-                best = (refined, conf)
-        return self._disambiguate(image, *best, radii)
+            # Look-alike views (a V seen from its convex or concave side) reach similar
+            # confidences: prefer the closer sub-pixel fit too.
+            _, mean = self.tracker.score(image, self.tracker.camera_from_world @ refined, with_residual=True)
+            rank = conf - self.residual_weight * min(mean, 1.5)
+            if best is None or rank > best[2]:
+                best = (refined, conf, rank)
+        return self._disambiguate(image, best[0], best[1], radii)
 
     def _disambiguate(self, image: np.ndarray, pose: Array, conf: float, radii) -> tuple[Array, float]:
         """Among the object's look-alike poses (body symmetries up to the plate thickness), keep
