@@ -52,7 +52,8 @@ def test_dls_vectorised():
 def test_de_ik_reaches_random_reachable_targets_from_the_nominal_seed():
     rng = np.random.default_rng(11)
     targets = rng.uniform(CHAIN.lower, CHAIN.upper, (40, 5))
-    solver = DifferentialEvolutionIK(CHAIN)
+    # A generous time limit: the round limit ends the search, so the result does not depend on CPU load.
+    solver = DifferentialEvolutionIK(CHAIN, time_limit_s=10.0)
     for q in targets:
         goal = CHAIN.forward_kinematics(q)
         r = solver.solve(goal, seed_q=NOMINAL)
@@ -64,8 +65,8 @@ def test_de_ik_reaches_random_reachable_targets_from_the_nominal_seed():
 
 def test_de_ik_is_deterministic_for_a_seed():
     goal = CHAIN.forward_kinematics(np.array([1.0, -1.5, 1.0, 1.2, -2.0]))
-    a = DifferentialEvolutionIK(CHAIN, seed=5).solve(goal, seed_q=NOMINAL)
-    b = DifferentialEvolutionIK(CHAIN, seed=5).solve(goal, seed_q=NOMINAL)
+    a = DifferentialEvolutionIK(CHAIN, seed=5, time_limit_s=10.0).solve(goal, seed_q=NOMINAL)
+    b = DifferentialEvolutionIK(CHAIN, seed=5, time_limit_s=10.0).solve(goal, seed_q=NOMINAL)
     assert np.array_equal(a.q, b.q)
 
 
@@ -75,7 +76,7 @@ def test_de_ik_returns_the_best_reachable_pose_for_an_unreachable_orientation():
     c, s = np.cos(0.5), np.sin(0.5)
     about_y = np.array([[c, 0.0, s, 0.0], [0.0, 1.0, 0.0, 0.0], [-s, 0.0, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
     goal = goal @ about_y  # tilts the rod out of the vertical plane through the base: not reachable
-    r = DifferentialEvolutionIK(CHAIN, time_limit_s=0.05).solve(goal, seed_q=NOMINAL)
+    r = DifferentialEvolutionIK(CHAIN, max_rounds=6, time_limit_s=10.0).solve(goal, seed_q=NOMINAL)
     assert not r.success
     assert "best reachable pose" in r.message
     assert r.position_error > 0 or r.orientation_error > 1e-4
@@ -92,9 +93,9 @@ def test_de_ik_treats_collisions_as_hard_constraints():
     elbow = CHAIN.frame(q_goal, "elbow")[:3, 3]
     model = katana_collision_model(CHAIN, [Box(0.5 * (wrist + elbow), np.array([0.03, 0.03, 0.03]))])
     assert not model.is_free(q_goal)
-    unconstrained = DifferentialEvolutionIK(CHAIN, time_limit_s=0.1).solve(goal, seed_q=q_goal)
+    unconstrained = DifferentialEvolutionIK(CHAIN, time_limit_s=10.0).solve(goal, seed_q=q_goal)
     assert unconstrained.success and not model.is_free(unconstrained.q)
-    constrained = DifferentialEvolutionIK(CHAIN, collision_free=model.is_free, time_limit_s=0.1).solve(
+    constrained = DifferentialEvolutionIK(CHAIN, collision_free=model.is_free, max_rounds=6, time_limit_s=10.0).solve(
         goal, seed_q=q_goal
     )
     # Every returned configuration respects the hard constraint; the exact solution is blocked.
