@@ -100,6 +100,7 @@ class KatanaLink:
         reply_timeout_s: float = 0.04,
         max_retries: int = 25,
         give_up_s: float = 1.0,
+        redundant_start: int = 2,
         state_period_s: float = 0.01,
         state_timeout_s: float = 1.0,
         reconnect_period_s: float = 0.2,
@@ -114,6 +115,7 @@ class KatanaLink:
         self.reply_timeout_s = reply_timeout_s
         self.max_retries = max_retries
         self.give_up_s = give_up_s
+        self.redundant_start = redundant_start
         self.state_period_s = state_period_s
         self.state_timeout_s = state_timeout_s
         self.reconnect_period_s = reconnect_period_s
@@ -135,6 +137,7 @@ class KatanaLink:
         self._go_back_at: dict[int, float] = {}
         self._commands: deque[_Command] = deque()
         self._deferred_faults: list[str] = []
+        self._redundant_left = 0
         self._pending: dict[int, _Command] = {}
         self._state: FirmwareState | None = None
         self._last_state_req = 0.0
@@ -183,6 +186,8 @@ class KatanaLink:
         with self._lock:
             ids = self._queue_segments(durations, coeffs, first=first, last=last, replace_after=None)
             self._refilling = True
+            if first:
+                self._redundant_left = self.redundant_start
             return ids
 
     def replace_after(self, after_id: int, durations: np.ndarray, coeffs: np.ndarray, *, last: bool) -> list[int]:
@@ -416,6 +421,9 @@ class KatanaLink:
             self._last_sent_id = max(self._last_sent_id, head.seg_id)
             self._write(head.frame)
             self.stats.segments_sent += 1
+            if self._redundant_left > 0:  # start of a trajectory: send twice, latency-critical
+                self._redundant_left -= 1
+                self._write(head.frame)
 
     def _retransmit_timed_out(self, now: float) -> None:
         for seg in sorted(self._inflight.values(), key=lambda s: s.seg_id):
@@ -461,8 +469,12 @@ class KatanaLink:
         if msg.nak_type != proto.SEGMENT:
             cmd = self._pending.get(frame.seq)
             if msg.error in (proto.E_CRC, proto.E_LENGTH) or cmd is None:
-                for seg in self._inflight.values():  # hint: something got corrupted, resend soon
-                    seg.sent_at = min(seg.sent_at, now - self.reply_timeout_s * 0.75)
+                # hint: a frame got corrupted. Resend the oldest unacknowledged segment now (if it
+                # left more than 1 ms ago); later ones that are missing come back via E_SEQUENCE.
+                if self._inflight:
+                    oldest = self._inflight[min(self._inflight)]
+                    if now - oldest.sent_at > 0.001:
+                        self._resend(oldest, now)
                 return
             if cmd.msg_type == msg.nak_type:
                 del self._pending[frame.seq]
