@@ -20,7 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from pushcell_common.rigid_body import Array, make_transform, matrix_to_pose_vector, transform_inverse
+from pushcell_common.rigid_body import (
+    Array,
+    make_transform,
+    matrix_to_pose_vector,
+    matrix_to_quat,
+    pose_to_matrix,
+    transform_inverse,
+)
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import ExtraTopic, Trial, pose_stamped, typestore, write_trial
 from sim_bridge.physics import NOMINAL, PhysicsSettings, physics_preset
@@ -265,18 +272,28 @@ def simulate_push(world: CellWorld, shape: ObjectShape, object_pose: Array, plan
     world.reset(keep_object=False)
     world.spawn_object(shape, object_pose)
     world.set_finger_pose(plan.pose_at(0.0), teleport=True)
-    finger = np.empty((count, 7))
-    obj = np.empty((count, 7))
+    quat = [float(v) for v in matrix_to_quat(plan.finger_rotation)]
+    start, delta = plan.start, plan.end - plan.start
+    span = plan.move_end - plan.move_start
+    obj_pos, obj_quat, finger_pos, finger_quat = [], [], [], []
+    client, finger_id = world.client, world.finger_id
     step = 0
     for k in range(count):
-        finger[k] = matrix_to_pose_vector(world.finger_pose())
-        obj[k] = matrix_to_pose_vector(world.object_pose())
+        p, q = world.object_base_state()
+        obj_pos.append(p)
+        obj_quat.append(q)
+        p, q = client.getBasePositionAndOrientation(finger_id)
+        finger_pos.append(p)
+        finger_quat.append(q)
         if k == count - 1:
             break
         for _ in range(steps_per_sample):
             step += 1
-            world.set_finger_pose(plan.pose_at(step * dt))
+            u = min(max((step * dt - plan.move_start) / span, 0.0), 1.0)
+            world.set_finger_target([float(v) for v in start + u * delta], quat)
             world.step()
+    obj = world.body_poses_from_base(np.array(obj_pos), np.array(obj_quat))
+    finger = matrix_to_pose_vector(pose_to_matrix(np.array(finger_pos), np.array(finger_quat)))
     stamps = START_STAMP_NS + np.array([round(k * 1e9 / plan.rate_hz) for k in range(count)], dtype=np.int64)
     return PushResult(stamps, finger, obj)
 

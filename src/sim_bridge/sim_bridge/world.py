@@ -30,6 +30,7 @@ from pybullet_utils.bullet_client import BulletClient
 from pushcell_common.rigid_body import (
     Array,
     make_transform,
+    matrix_to_pose_vector,
     matrix_to_quat,
     pose_to_matrix,
     transform_inverse,
@@ -250,6 +251,15 @@ class CellWorld:
         pos, quat = self.client.getBasePositionAndOrientation(self.object.body_id)
         return pose_to_matrix(np.array(pos), np.array(quat)) @ self.object.inertial_from_body
 
+    def object_base_state(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Raw pybullet (position, quaternion) of the object's inertial frame (fast, for sampling)."""
+        return self.client.getBasePositionAndOrientation(self.object.body_id)
+
+    def body_poses_from_base(self, positions: Array, quats: Array) -> Array:
+        """Body-frame pose vectors (N, 7) from sampled inertial-frame states (N, 3), (N, 4)."""
+        base = pose_to_matrix(np.asarray(positions, float), np.asarray(quats, float))
+        return matrix_to_pose_vector(base @ self.object.inertial_from_body)
+
     def object_velocity(self) -> tuple[Array, Array]:
         """Linear velocity of the centre of mass and angular velocity (world frame)."""
         if self.object is None:
@@ -270,6 +280,10 @@ class CellWorld:
             c.resetBasePositionAndOrientation(self.finger_id, pos, quat)
             c.resetBaseVelocity(self.finger_id, [0, 0, 0], [0, 0, 0])
         c.changeConstraint(self.finger_constraint, pos, quat, maxForce=self.settings.finger_max_force)
+
+    def set_finger_target(self, position: list[float], quat: list[float]) -> None:
+        """Fast path of set_finger_pose (no conversions): constraint target position + quaternion."""
+        self.client.changeConstraint(self.finger_constraint, position, quat, maxForce=self.settings.finger_max_force)
 
     def finger_pose(self) -> Array:
         """Frame A (sphere centre, z along the rod towards the wrist) in the world, 4x4."""
