@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from push_planner.collision import ArmCollisionModel, Box, katana_capsules, katana_collision_model, segment_distance
 from push_planner.kinematics import katana_chain
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from push_planner.bench import benchmark_cell, random_free_configurations, trajectory_collision_free
 from push_planner.collision import Box, katana_collision_model
 from push_planner.kinematics import katana_chain
