@@ -112,6 +112,20 @@ def wait_for(predicate, timeout: float) -> bool:
     return False
 
 
+def settle(harness: Harness, quiet: float = 2.0, timeout: float = 60.0) -> int:
+    """Pose count once the node has worked through its queue (no new pose for `quiet` s)."""
+    end = time.monotonic() + timeout
+    count, since = harness.counts()[0], time.monotonic()
+    while time.monotonic() < end:
+        time.sleep(0.1)
+        now = harness.counts()[0]
+        if now != count:
+            count, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            break
+    return count
+
+
 def test_bad_input_gives_no_pose_and_the_node_recovers(ros_env, tmp_path):
     scene = ts.renderer(width=640, height=480)
     truth = ts.resting_pose(ts.FLAP, -0.02, 0.36, 0.4)
@@ -153,8 +167,7 @@ def test_bad_input_gives_no_pose_and_the_node_recovers(ros_env, tmp_path):
         mm, deg = ts.errors(pose_msg_to_matrix(last.pose), truth, body_symmetries(ts.FLAP))
         assert mm < 5.0 and deg < 5.0, (mm, deg)
         # 4. Bad again: no new poses; bgr8 is accepted too.
-        time.sleep(0.5)
-        before = harness.counts()[0]
+        before = settle(harness)
         harness.publish_frames(mono, 1.0, info)
         time.sleep(0.3)
         assert harness.counts()[0] == before
