@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import select
 import threading
 import time
 from collections import deque
@@ -138,6 +140,9 @@ class KatanaLink:
         self._commands: deque[_Command] = deque()
         self._deferred_faults: list[str] = []
         self._redundant_left = 0
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         self._pending: dict[int, _Command] = {}
         self._state: FirmwareState | None = None
         self._last_state_req = 0.0
@@ -153,8 +158,16 @@ class KatanaLink:
 
     def close(self) -> None:
         self._stop.set()
+        self._wake()
         self._thread.join(timeout=5)
         self._close_port()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"!")
 
     @property
     def connected(self) -> bool:
@@ -188,7 +201,8 @@ class KatanaLink:
             self._refilling = True
             if first:
                 self._redundant_left = self.redundant_start
-            return ids
+        self._wake()
+        return ids
 
     def replace_after(self, after_id: int, durations: np.ndarray, coeffs: np.ndarray, *, last: bool) -> list[int]:
         """Replace everything queued after segment `after_id` by new segments (the online plan change).
@@ -209,7 +223,8 @@ class KatanaLink:
                 self._next_id = max(self._next_id, self._last_sent_id + 1)
                 ids = self._queue_segments(durations, coeffs, first=False, last=last, replace_after=after_id)
             self._refilling = True
-            return ids
+        self._wake()
+        return ids
 
     def stop(self, timeout: float = 1.0) -> tuple[bool, str]:
         """STOP: the firmware freezes and drops its buffer; local queues are dropped too."""
@@ -255,6 +270,7 @@ class KatanaLink:
         cmd = _Command(msg_type, payload)
         with self._lock:
             self._commands.append(cmd)
+        self._wake()
         if not cmd.done.wait(timeout):
             return False, f"no reply to {proto.TYPE_NAMES[msg_type]} within {timeout} s"
         return cmd.ok, cmd.message
@@ -300,7 +316,7 @@ class KatanaLink:
 
     def _connect(self) -> bool:
         try:
-            ser = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0.001, write_timeout=0.5)
+            ser = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0, write_timeout=0.5)
         except (serial.SerialException, OSError, ValueError) as exc:
             self.last_error = f"cannot open {self.url}: {exc}"
             return False
@@ -339,6 +355,8 @@ class KatanaLink:
             deadline = time.monotonic() + 0.1
             while time.monotonic() < deadline:
                 data = self._ser.read(max(1, self._ser.in_waiting))
+                if not data:
+                    time.sleep(0.001)
                 for frame in self._decoder.feed(data):
                     if frame.seq == seq and frame.type == reply_type:
                         return frame
@@ -358,9 +376,24 @@ class KatanaLink:
                 log.exception("katana link: unexpected error")
                 self._disconnect(f"internal error: {exc}")
 
+    def _wait_time(self, now: float) -> float:
+        """Seconds until the next thing the link must do on its own (state poll, a retransmission)."""
+        due = self._last_state_req + self.state_period_s
+        with self._lock:
+            for item in list(self._inflight.values()) + list(self._pending.values()):
+                due = min(due, item.sent_at + self.reply_timeout_s)
+            if self._commands:
+                due = now
+        return min(max(due - now, 0.0), 0.01)
+
     def _service(self) -> None:
         ser = self._ser
-        data = ser.read(max(1, ser.in_waiting))
+        # sleep until bytes arrive, an API call wakes us, or a deadline comes up
+        ready, _, _ = select.select([ser.fileno(), self._wake_r], [], [], self._wait_time(time.monotonic()))
+        if self._wake_r in ready:
+            with contextlib.suppress(OSError):
+                os.read(self._wake_r, 4096)
+        data = ser.read(max(1, ser.in_waiting)) if ser.fileno() in ready else b""
         now = time.monotonic()
         if data:
             frames = self._decoder.feed(data)

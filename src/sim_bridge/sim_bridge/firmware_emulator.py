@@ -715,7 +715,7 @@ class EmulatorRunner:
                 if now - next_tick > 0.5:  # fell far behind (suspended): skip ahead, the arm holds
                     next_tick = now
             emu.poll()
-            wait = max(0.0, min(next_tick - time.monotonic(), 0.002))
+            wait = max(0.0, min(next_tick - time.monotonic(), 0.005))
             fd = emu.transport.fileno() if hasattr(emu.transport, "fileno") else None
             if fd is not None and wait > 0:
                 try:
