@@ -101,3 +101,15 @@ def test_cubic_velocities_differentiate_a_cubic_exactly():
     x = (0.5 * t**3 - t**2 + 2 * t)[:, None]
     v = cubic_velocities(t, x)
     assert v[1:-1, 0] == pytest.approx((1.5 * t**2 - 2 * t + 2)[1:-1])
+
+
+def test_profiled_motion_never_overshoots_its_waypoints():
+    rng = np.random.default_rng(4)
+    path = np.cumsum(rng.normal(0.0, 0.2, (12, 5)), axis=0)
+    traj = profile_path(path, 4.0)
+    for k in range(len(traj.times) - 1):
+        t = np.linspace(traj.times[k], traj.times[k + 1], 50)
+        q, _ = traj.sample(t)
+        lo = np.minimum(traj.positions[k], traj.positions[k + 1]) - 1e-12
+        hi = np.maximum(traj.positions[k], traj.positions[k + 1]) + 1e-12
+        assert np.all((q >= lo) & (q <= hi))

@@ -98,6 +98,25 @@ def cubic_velocities(times: Array, positions: Array) -> Array:
     return vel
 
 
+def limit_overshoot(times: Array, positions: Array, velocities: Array) -> Array:
+    """Fritsch-Carlson limiting: velocities whose cubic Hermite segments stay between their end points.
+
+    Per joint: zero velocity where the waypoints turn (local extremum), otherwise the velocity keeps
+    the sign of the neighbouring chords and at most 3 times the smaller chord slope. So the executed
+    motion never leaves the joint range spanned by consecutive waypoints (and thus the limits).
+    """
+    v = velocities.copy()
+    slope = np.diff(positions, axis=0) / np.diff(times)[:, None]
+    left, right = slope[:-1], slope[1:]
+    inner = v[1:-1]
+    turn = left * right <= 0.0
+    bound = 3.0 * np.minimum(np.abs(left), np.abs(right))
+    sign = np.sign(left + right)
+    limited = sign * np.minimum(np.abs(inner) * (np.sign(inner) == sign), bound)
+    v[1:-1] = np.where(turn, 0.0, limited)
+    return v
+
+
 def hermite_sample(times: Array, positions: Array, velocities: Array, t: ArrayLike) -> tuple[Array, Array]:
     """Positions and velocities of the cubic Hermite trajectory at times t (clamped to the ends)."""
     tq = np.clip(np.asarray(t, dtype=float), times[0], times[-1])
@@ -133,6 +152,9 @@ def densify(path: Array, max_step: float) -> Array:
 def profile_path(path: Array, duration: float, distances: Array | None = None) -> JointTrajectoryArrays:
     """Time a waypoint path with the minimum-jerk profile and cubic-fit velocities (Sec. 4.4.4.4).
 
+    Deviation: the cubic-fit velocities are limited (Fritsch-Carlson, `limit_overshoot`) so the
+    executed Hermite motion cannot overshoot a waypoint (and a joint limit) between checked points.
+
     distances: lengths of the path segments used for the normalised path distance s (default:
     joint-space Euclidean lengths).
     """
@@ -155,5 +177,5 @@ def profile_path(path: Array, duration: float, distances: Array | None = None) -
     for i in range(1, len(times)):
         if times[i] <= times[i - 1]:
             times[i] = times[i - 1] + 1e-6
-    vel = cubic_velocities(times, p)
+    vel = limit_overshoot(times, p, cubic_velocities(times, p))
     return JointTrajectoryArrays(times, p, vel)
