@@ -11,11 +11,15 @@ Launch file (YAML):
         executable: sim_node
         name: sim                    # output prefix and ROS node name (optional)
         parameters: {rate: 15.0}     # -p name:=value
-        parameter_files: [cfg.yaml]  # --params-file, relative to the launch file
+        parameter_files: [cfg.yaml]  # --params-file, relative to the launch file or
+                                     # package://PKG/config/x.yaml (PKG's share directory)
         arguments: []                # before --ros-args
         env: {KEY: value}
         ready_pattern: "ready"       # optional: line the launcher waits for before the next node
         oneshot: false               # true: a task expected to exit (exit 0 is fine, non-zero stops all)
+
+Strings may use environment variables ($VAR or ${VAR}, e.g. ${ROS_DOMAIN_ID} to keep per-run
+paths apart); they are expanded when the file is loaded.
 
 Every node runs in its own process group; Ctrl-C, SIGTERM or the exit of any node stops all
 of them (SIGINT, then SIGTERM, then SIGKILL) and the launcher exits non-zero if a node ended
@@ -105,6 +109,8 @@ def _lib_executables(prefix: Path | None, package: str) -> set[str]:
 
 
 def _ros_value(value: Any) -> str:
+    if isinstance(value, str):
+        return os.path.expandvars(value)
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (list, tuple)):
@@ -112,6 +118,17 @@ def _ros_value(value: Any) -> str:
     if isinstance(value, str):
         return value
     return repr(value)
+
+
+def _resolve_file(launch_file: Path, name: str) -> Path:
+    """A file named relative to the launch file, or `package://PKG/rel/path` in PKG's share directory."""
+    if name.startswith("package://"):
+        package, _, rest = name[len("package://") :].partition("/")
+        prefix = package_prefix(package)
+        if prefix is None:
+            raise LaunchError(f"{launch_file}: unknown package {package!r} in {name}")
+        return prefix / "share" / package / rest
+    return (launch_file.parent / name).resolve()
 
 
 def load_launch_file(path: str | os.PathLike) -> list[NodeSpec]:
@@ -147,7 +164,7 @@ def load_launch_file(path: str | os.PathLike) -> list[NodeSpec]:
         if "command" in entry:
             if not isinstance(entry["command"], list) or not entry["command"]:
                 raise LaunchError(f"{where}: 'command' must be a non-empty list")
-            argv = [str(a) for a in entry["command"]]
+            argv = [os.path.expandvars(str(a)) for a in entry["command"]]
             default_name = Path(argv[0]).name
         else:
             if "package" not in entry or "executable" not in entry:
@@ -155,7 +172,7 @@ def load_launch_file(path: str | os.PathLike) -> list[NodeSpec]:
             argv = find_executable(str(entry["package"]), str(entry["executable"]))
             default_name = str(entry["executable"])
         name = str(entry.get("name", default_name))
-        argv += [str(a) for a in entry.get("arguments", [])]
+        argv += [os.path.expandvars(str(a)) for a in entry.get("arguments", [])]
         ros_args = []
         params = entry.get("parameters", {}) or {}
         if not isinstance(params, dict):
@@ -163,7 +180,7 @@ def load_launch_file(path: str | os.PathLike) -> list[NodeSpec]:
         for key, value in params.items():
             ros_args += ["-p", f"{key}:={_ros_value(value)}"]
         for pf in entry.get("parameter_files", []) or []:
-            pf_path = (path.parent / pf).resolve()
+            pf_path = _resolve_file(path, os.path.expandvars(str(pf)))
             if not pf_path.is_file():
                 raise LaunchError(f"{where}: parameter file {pf_path} not found")
             ros_args += ["--params-file", str(pf_path)]
@@ -171,7 +188,7 @@ def load_launch_file(path: str | os.PathLike) -> list[NodeSpec]:
             ros_args += ["-r", f"__node:={name}"]
         if ros_args:
             argv += ["--ros-args", *ros_args]
-        env = {str(k): str(v) for k, v in (entry.get("env") or {}).items()}
+        env = {str(k): os.path.expandvars(str(v)) for k, v in (entry.get("env") or {}).items()}
         specs.append(
             NodeSpec(
                 name=name,
