@@ -17,7 +17,12 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [],
-        "pushcell.commands": ["experiment = poe_predictor.experiments.cli:register"],
+        "pushcell.commands": [
+            "experiment = poe_predictor.experiments.cli:register",
+            "train = poe_predictor.cli:register_train",
+            "predict = poe_predictor.cli:register_predict",
+            "evaluate = poe_predictor.cli:register_evaluate",
+        ],
         "pushcell.benchmarks": [],
     },
 )

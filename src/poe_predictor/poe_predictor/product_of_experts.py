@@ -22,7 +22,15 @@ import numpy as np
 
 from poe_predictor import representation as rep
 from poe_predictor.differential_evolution import differential_evolution
-from poe_predictor.experts import Expert, ExpertTerm, ShapeExpert, StepContext, body_twists_of, make_experts
+from poe_predictor.experts import (
+    Expert,
+    ExpertTerm,
+    LocalExpert,
+    ShapeExpert,
+    StepContext,
+    body_twists_of,
+    make_experts,
+)
 from poe_predictor.kde import ConditionalKDE
 from poe_predictor.prediction import Prediction, PredictionInputError, validate_push_request
 from pushcell_common import rigid_body as rb
@@ -108,11 +116,17 @@ class ProductDensity:
 class PoEPredictor:
     """Product-of-experts push predictor (thesis Sec. 5.3), scikit-learn style.
 
-    Hyper-parameters: bandwidth_scale (the one KDE scale, Sec. 5.4.1.2), d_max, max_neighbours,
+    Hyper-parameters: bandwidth_scale (the one KDE scale of Sec. 5.4.1.2, of the global
+    expert), local_bandwidth_scale and shape_bandwidth_scale (the same for the local and the
+    shape experts: each KDE learner has its own scale; see below), d_max, max_neighbours,
     min_neighbours (Eqs. 5.21-5.23); population, generations, de_factor, de_crossover (Appendix
     C.1); mean_shift_steps, refine_members (refinement of the best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
     at rest those would dominate the shape experts and the product would predict no motion);
+    the local and shape experts know only part of the motion (impenetrability at the patch,
+    feasibility of a part's motion near the ground) and with the global expert's narrow scale
+    their few neighbours made spiky densities in the dimensions they cannot know, which vetoed
+    true motions; so they get broader scales (a deviation from the thesis' one hand-tuned scale);
     max_samples (cap per expert, None = all); touch_tolerance (m, Sec. 5.2.1); seed.
     """
 
@@ -131,6 +145,8 @@ class PoEPredictor:
         mean_shift_steps: int = 4,
         refine_members: int = 4,
         rest_fraction: float = 0.2,
+        local_bandwidth_scale: float = 1.0,
+        shape_bandwidth_scale: float = 4.0,
         max_samples: int | None = None,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
         seed: int = 0,
@@ -146,6 +162,8 @@ class PoEPredictor:
         self.mean_shift_steps = mean_shift_steps
         self.refine_members = refine_members
         self.rest_fraction = rest_fraction
+        self.local_bandwidth_scale = local_bandwidth_scale
+        self.shape_bandwidth_scale = shape_bandwidth_scale
         self.max_samples = max_samples
         self.touch_tolerance = touch_tolerance
         self.seed = seed
@@ -164,6 +182,8 @@ class PoEPredictor:
         "mean_shift_steps",
         "refine_members",
         "rest_fraction",
+        "local_bandwidth_scale",
+        "shape_bandwidth_scale",
         "max_samples",
         "touch_tolerance",
         "seed",
@@ -187,6 +207,15 @@ class PoEPredictor:
             "min_neighbours": self.min_neighbours,
         }
 
+    def _make_experts(self) -> list[Expert]:
+        experts = make_experts(self.method, self.shape_kind_, self._kde_params())
+        for expert in experts:
+            if isinstance(expert, ShapeExpert):
+                expert.kde.bandwidth_scale = self.shape_bandwidth_scale
+            elif isinstance(expert, LocalExpert):
+                expert.kde.bandwidth_scale = self.local_bandwidth_scale
+        return experts
+
     # Learning.
 
     def fit(self, trials: list[Trial]) -> PoEPredictor:
@@ -198,7 +227,7 @@ class PoEPredictor:
         if len(kinds) != 1:
             raise ValueError(f"fit: trials of several shape kinds {sorted(kinds)}; learn one model per kind")
         self.shape_kind_ = kinds.pop()
-        self.experts_ = make_experts(self.method, self.shape_kind_, self._kde_params())
+        self.experts_ = self._make_experts()
         rng = np.random.default_rng(self.seed)
         ys: list[list[Array]] = [[] for _ in self.experts_]
         zs: list[list[Array]] = [[] for _ in self.experts_]
@@ -373,7 +402,7 @@ class PoEPredictor:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
         predictor = cls(**meta.get("hyper_parameters", {}))
         predictor.shape_kind_ = str(meta["shape_kind"])
-        predictor.experts_ = make_experts(cls.method, predictor.shape_kind_, predictor._kde_params())
+        predictor.experts_ = predictor._make_experts()
         names = [e["name"] for e in meta.get("experts", [])]
         if names != [e.name for e in predictor.experts_]:
             raise ValueError(f"model state: experts {names} do not match method {cls.method!r}")

@@ -207,10 +207,10 @@ def local_frames(shape: ObjectShape, finger_t: Array, finger_t1: Array, object_t
     B^l: origin at the object surface point closest to the finger sphere centre, z along the
     outward surface normal there (towards the finger). A^l: origin at the finger sphere's
     surface point closest to the object, z along the finger's outward normal (= -z of B^l).
-    Both share the tangent axis x = the finger motion t -> t+1 projected on the patch's tangent
-    plane (falling back to the projected world up, then body x, when that projection vanishes),
-    so the patch frames are defined by the geometry and the action only, not by the object's
-    identity. Vectorised over leading dims; finger_t, finger_t1, object_t are (...,4,4).
+    Both share the tangent axis x = the world up direction projected on the patch's tangent
+    plane (falling back to the projected finger motion t -> t+1, then body x, when that
+    projection vanishes, i.e. on horizontal faces), so the patch frames are defined by the
+    geometry, gravity and the action only, not by the object's identity. Vectorised over leading dims; finger_t, finger_t1, object_t are (...,4,4).
     """
     a_t = as_matrices(finger_t)
     a_t1 = as_matrices(finger_t1)
@@ -230,7 +230,7 @@ def local_frames(shape: ObjectShape, finger_t: Array, finger_t1: Array, object_t
     x_axis = np.zeros_like(normal)
     x_set = np.zeros(normal.shape[:-1], dtype=bool)
     ex, ey = np.broadcast_to([1.0, 0.0, 0.0], motion.shape), np.broadcast_to([0.0, 1.0, 0.0], motion.shape)
-    fallbacks = (motion, up, ex, ey)
+    fallbacks = (up, motion, ex, ey)
     for candidate in fallbacks:
         tangent = candidate - np.sum(candidate * normal, axis=-1, keepdims=True) * normal
         unit, size = _normalise(tangent)
