@@ -184,3 +184,21 @@ def test_tcp_socket_url_executes_and_reconnects():
         assert again.wait(10) and again.success, again.message
     finally:
         cell.close()
+
+
+def test_stop_freezes_then_the_next_trajectory_starts_from_there(cell):
+    t, p, v = smooth(HOME, DELTA, 2.0)
+    motion = cell.executor.execute(t, p, v)
+    time.sleep(0.6)
+    ok, message = cell.executor.stop()
+    assert ok, message
+    assert motion.wait(1) and not motion.success and "stopped" in motion.message
+    time.sleep(0.1)
+    frozen = cell.emu.encoder_counts()
+    time.sleep(0.3)
+    assert np.array_equal(cell.emu.encoder_counts(), frozen) and cell.emu.status == proto.ST_STOPPED
+    here = cell.link.state.setpoints
+    assert 0.05 < (here - HOME)[0] < 0.28  # stopped part-way
+    t2, p2, v2 = smooth(here, -DELTA / 4, 1.0)
+    again = cell.executor.execute(t2, p2, v2)  # CLEAR, then a FIRST segment from the frozen pose
+    assert again.wait(10) and again.success, again.message

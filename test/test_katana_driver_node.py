@@ -86,19 +86,33 @@ class Client:
         rclpy.shutdown(context=self.context)
 
 
-@pytest.mark.timeout(240)
-def test_driver_node_executes_trajectories_through_the_action(ros_env):
-    emulator = subprocess.Popen(
-        [sys.executable, "-m", "sim_bridge.firmware_emulator", "--pty", "--initial", *map(str, HOME)],
+def start_emulator(link_path, initial):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_bridge.firmware_emulator", "--pty", "--link", str(link_path), "--initial"]
+        + [str(x) for x in initial],
         stdout=subprocess.PIPE,
         text=True,
     )
+    line = proc.stdout.readline()
+    assert line.startswith("DEVICE "), line
+    return proc, line.split(None, 1)[1].strip()
+
+
+def stop_process(proc):
+    proc.terminate()
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5)
+
+
+@pytest.mark.timeout(240)
+def test_driver_node_executes_trajectories_through_the_action(ros_env, tmp_path):
+    emulator, device = start_emulator(tmp_path / "ttyKATANA0", HOME)
     node = None
     client = None
     try:
-        line = emulator.stdout.readline()
-        assert line.startswith("DEVICE "), line
-        device = line.split(None, 1)[1].strip()
         node = subprocess.Popen(
             [str(NODE), "--ros-args", "-p", f"port:={device}"],
             env=ros_env,
@@ -162,13 +176,31 @@ def test_driver_node_executes_trajectories_through_the_action(ros_env):
         time.sleep(0.5)
         assert np.allclose(client.states[-1][1], frozen, atol=1e-4)
         assert 0.01 < frozen[0] - before[0] < 0.39  # stopped part-way
+
+        # 5. the firmware's link disappears mid-motion: the goal fails with the fault, the node
+        #    keeps running, reconnects when the device is back, and executes again
+        moving = client.send(trajectory(frozen, [-0.3, 0, 0, 0, 0], 3.0))
+        time.sleep(0.8)
+        stop_process(emulator)
+        rl = client.wait(moving.get_result_async(), 30).result
+        assert not rl.success and "link lost" in rl.message, rl.message
+        assert node.poll() is None
+        time.sleep(0.5)
+        emulator, device2 = start_emulator(tmp_path / "ttyKATANA0", frozen)
+        assert device2 == device
+        deadline = time.monotonic() + 30
+        n = len(client.states)
+        while len(client.states) < n + 10 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(client.states) >= n + 10, "no joint states after the reconnect"
+        here = np.array(client.states[-1][1])
+        again = client.send(trajectory(here, [0.1, 0, 0, 0, 0], 1.0))
+        ra = client.wait(again.get_result_async(), 30).result
+        assert ra.success, ra.message
+        assert any("fault: link lost" in x for x in log), "".join(log)
     finally:
         if client is not None:
             client.close()
         for proc in (node, emulator):
             if proc is not None:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+                stop_process(proc)

@@ -67,7 +67,8 @@ class TrajectoryExecutor:
         self.limits = limits
         self.start_tolerance_rad = start_tolerance_rad
         self.replace_margin_s = replace_margin_s
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # motion bookkeeping, shared with the link thread's callbacks
+        self._execute_lock = threading.Lock()
         self._active: Motion | None = None
         self._ids = itertools.count(1)
         self._last_status = proto.ST_IDLE
@@ -95,43 +96,41 @@ class TrajectoryExecutor:
             )
         if not self.link.connected:
             raise TrajectoryRejectedError(f"link down: {self.link.last_error or 'not connected'}")
-        state = self.link.state
-        if state is None:
-            raise TrajectoryRejectedError("no firmware state yet")
-        with self._lock:
-            active = self._active
-            boundary = None
-            if active is not None and not active.done.is_set() and state.status in (proto.ST_MOVING, proto.ST_UNDERRUN):
-                boundary = self._boundary(active, state)
+        with self._execute_lock:  # one execute at a time; never held by the link thread
+            state = self.link.state
+            if state is None:
+                raise TrajectoryRejectedError("no firmware state yet")
+            moving = state.status in (proto.ST_MOVING, proto.ST_UNDERRUN)
+            with self._lock:
+                active = self._active
+                running = active is not None and not active.done.is_set()
+                boundary = self._boundary(active, state) if running and moving else None
+            if boundary is None and running:
+                # the running trajectory ends within the margin: let it finish, then start afresh
+                active.wait(self.replace_margin_s + 1.0)
+                state = self.link.wait_state(time.monotonic(), 0.5) or self.link.state
             if boundary is not None:
                 after_id, q0, v0 = boundary
             else:
-                if active is not None and not active.done.is_set():
-                    # the running trajectory ends within the margin: let it finish, then start afresh
-                    self._lock.release()
-                    try:
-                        active.wait(self.replace_margin_s + 1.0)
-                    finally:
-                        self._lock.acquire()
-                    state = self.link.wait_state(time.monotonic(), 0.5) or self.link.state
                 after_id, q0, v0 = None, state.setpoints, np.zeros_like(state.setpoints)
             tt, pp, vv = _prefix_start(t, p, v, q0, v0, self.start_tolerance_rad, self.limits.names)
             segments = check_trajectory(tt, pp, vv, limits=self.limits, start_tolerance_rad=self.start_tolerance_rad)
-            counts = to_counts(segments)
-            now = time.monotonic()
-            if after_id is None:
-                if state.status in (proto.ST_STOPPED, proto.ST_LINK_LOST, proto.ST_UNDERRUN):
-                    ok, msg = self.link.clear()
-                    if not ok:
-                        raise TrajectoryRejectedError(f"cannot clear the firmware: {msg}")
-                ids = self.link.append(counts.durations, counts.coeffs, first=True, last=True)
-            else:
-                ids = self.link.replace_after(after_id, counts.durations, counts.coeffs, last=True)
-            motion = Motion(next(self._ids), segments, ids, accepted_at=now)
-            if active is not None and not active.done.is_set():
-                active.finish(False, f"replaced by trajectory {motion.motion_id} at a segment boundary")
-            self._active = motion
-            return motion
+            counts = to_counts(segments)  # everything checked: from here on bytes go out
+            if after_id is None and state.status in (proto.ST_STOPPED, proto.ST_LINK_LOST, proto.ST_UNDERRUN):
+                ok, msg = self.link.clear()  # blocking: waits for the link thread, so no lock held
+                if not ok:
+                    raise TrajectoryRejectedError(f"cannot clear the firmware: {msg}")
+            with self._lock:
+                now = time.monotonic()
+                if after_id is None:
+                    ids = self.link.append(counts.durations, counts.coeffs, first=True, last=True)
+                else:
+                    ids = self.link.replace_after(after_id, counts.durations, counts.coeffs, last=True)
+                motion = Motion(next(self._ids), segments, ids, accepted_at=now)
+                if active is not None and not active.done.is_set():
+                    active.finish(False, f"replaced by trajectory {motion.motion_id} at a segment boundary")
+                self._active = motion
+                return motion
 
     def stop(self) -> tuple[bool, str]:
         ok, msg = self.link.stop()
