@@ -21,13 +21,35 @@ from object_tracker.model import Camera, EdgeModel
 from pushcell_common.rigid_body import Array, se3_exp
 
 
-def prepare_image(rgb: np.ndarray) -> np.ndarray:
-    """uint8 (H, W, 3) RGB or (H, W) gray -> smoothed float32 image for the edge search."""
+@dataclass
+class EdgeImage:
+    """A smoothed float32 image (or a region of one) for the edge search; pixel (x, y) of the
+    full image is data[y - y0, x - x0]."""
+
+    data: np.ndarray
+    x0: int = 0
+    y0: int = 0
+
+
+def prepare_image(rgb: np.ndarray, roi: tuple[int, int, int, int] | None = None) -> EdgeImage:
+    """uint8 (H, W, 3) RGB or (H, W) gray -> smoothed float32 image for the edge search.
+
+    roi: (x0, y0, x1, y1) to prepare only that region (faster when the object is small).
+    """
     img = np.asarray(rgb)
     if img.ndim == 2:
         img = img[:, :, None]
+    x0 = y0 = 0
+    if roi is not None:
+        h, w = img.shape[:2]
+        x0, y0 = max(0, int(roi[0])), max(0, int(roi[1]))
+        x1, y1 = min(w, int(roi[2])), min(h, int(roi[3]))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            x0 = y0 = 0
+        else:
+            img = img[y0:y1, x0:x1]
     out = cv2.GaussianBlur(img.astype(np.float32), (5, 5), 1.0)
-    return out if out.ndim == 3 else out[:, :, None]
+    return EdgeImage(out if out.ndim == 3 else out[:, :, None], x0, y0)
 
 
 @dataclass
@@ -70,7 +92,7 @@ def project_samples(model: EdgeModel, camera: Camera, camera_from_body: Array, m
 
 
 def search_edges(
-    image: np.ndarray, pixels: Array, normals: Array, radius: int, threshold: float = 6.0
+    image: EdgeImage | np.ndarray, pixels: Array, normals: Array, radius: int, threshold: float = 6.0
 ) -> tuple[Array, Array, Array]:
     """Strongest gradient along each normal line within +-radius px.
 
@@ -79,10 +101,12 @@ def search_edges(
     n = len(pixels)
     if n == 0:
         return np.zeros(0), np.zeros(0, bool), np.zeros(0)
+    if not isinstance(image, EdgeImage):
+        image = EdgeImage(np.asarray(image, np.float32))
     k = np.arange(-radius - 1, radius + 2, dtype=np.float32)
-    map_x = (pixels[:, 0:1] + normals[:, 0:1] * k).astype(np.float32)
-    map_y = (pixels[:, 1:2] + normals[:, 1:2] * k).astype(np.float32)
-    profile = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    map_x = (pixels[:, 0:1] - image.x0 + normals[:, 0:1] * k).astype(np.float32)
+    map_y = (pixels[:, 1:2] - image.y0 + normals[:, 1:2] * k).astype(np.float32)
+    profile = cv2.remap(image.data, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if profile.ndim == 2:
         profile = profile[:, :, None]
     diff = profile[:, 2:] - profile[:, :-2]  # central difference at k = -radius..radius

@@ -17,6 +17,7 @@ import math
 import cv2
 import numpy as np
 
+from object_tracker.edges import EdgeImage
 from object_tracker.model import Camera
 from pushcell_common.rigid_body import Array, euler_to_matrix, make_transform, transform_points
 from pushcell_common.shapes import ObjectShape
@@ -141,7 +142,7 @@ class RestingPoseSearch:
         scored.sort(key=lambda item: -item[0])
         return scored
 
-    def search(self, image: np.ndarray, rgb: np.ndarray, near: Array | None = None) -> tuple[Array, float] | None:
+    def search(self, image: EdgeImage, rgb: np.ndarray, near: Array | None = None) -> tuple[Array, float] | None:
         """Best (world pose, confidence) or None when nothing like the object is in view.
 
         image: the tracker's prepared image of rgb; near: look first around this world point.
@@ -172,7 +173,7 @@ class RestingPoseSearch:
                 best = (refined, conf, rank)
         return self._disambiguate(image, best[0], best[1], radii)
 
-    def _disambiguate(self, image: np.ndarray, pose: Array, conf: float, radii) -> tuple[Array, float]:
+    def _disambiguate(self, image: EdgeImage, pose: Array, conf: float, radii) -> tuple[Array, float]:
         """Among the object's look-alike poses (body symmetries up to the plate thickness), keep
         the one whose edges fit best: the best confidence, then the smallest mean edge distance."""
         symmetries = getattr(self.tracker, "symmetries", [])

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from object_tracker.edges import fit_pose, prepare_image, project_samples, search_edges
+from object_tracker.edges import EdgeImage, fit_pose, prepare_image, project_samples, search_edges
 from object_tracker.model import Camera, EdgeModel, body_symmetries
 from pushcell_common.rigid_body import Array, adjoint, se3_exp, se3_log, transform_inverse
 from pushcell_common.shapes import ObjectShape
@@ -140,9 +140,8 @@ class EdgeTracker:
 
     def update(self, rgb: np.ndarray, prior_pose: Array | None = None) -> TrackResult:
         """Track one frame. prior_pose: a predicted pose (world) to try, e.g. from the predictor."""
-        image = prepare_image(rgb)
         if self.pose is None or self.lost:
-            return self._redetect(image, rgb)
+            return self._redetect(prepare_image(rgb), rgb)
         hypotheses = []
         if prior_pose is not None:
             hypotheses.append(np.asarray(prior_pose, float))
@@ -152,6 +151,7 @@ class EdgeTracker:
             # Faster motion than last frame (a topple accelerates): extrapolate further.
             twist = se3_log(self.pose @ transform_inverse(self._previous))
             hypotheses += [se3_exp(b * twist) @ self.pose for b in self.settings.velocity_boosts]
+        image = prepare_image(rgb, self._region(hypotheses))
         best_pose, best_conf = None, -1.0
         for k, hyp in enumerate(hypotheses):
             pose, conf = self.refine(image, hyp)
@@ -165,7 +165,7 @@ class EdgeTracker:
             if self._low_frames >= self.settings.lost_frames:
                 self.lost = True
                 self._previous = None
-                result = self._redetect(image, rgb)
+                result = self._redetect(prepare_image(rgb), rgb)
                 return result
             # Keep the prediction, do not accept a poor fit as the new pose.
             return TrackResult(self.pose.copy(), best_conf, False)
@@ -173,7 +173,21 @@ class EdgeTracker:
         self._previous, self.pose = self.pose, best_pose
         return TrackResult(best_pose.copy(), best_conf, False)
 
-    def _redetect(self, image: np.ndarray, rgb: np.ndarray) -> TrackResult:
+    def _region(self, poses: list[Array]) -> tuple[int, int, int, int] | None:
+        """Image box around the object at the given world poses, with the search margin."""
+        verts = self.shape.vertices()
+        pts = []
+        for pose in poses:
+            xc = verts @ (self.camera_from_world @ pose)[:3, :3].T + (self.camera_from_world @ pose)[:3, 3]
+            if np.any(xc[:, 2] < 0.02):
+                return None
+            pts.append(self.camera.project(xc))
+        pts = np.concatenate(pts)
+        margin = max(self.settings.radii) * self.camera.width + 12
+        lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+        return int(lo[0]), int(lo[1]), int(np.ceil(hi[0])), int(np.ceil(hi[1]))
+
+    def _redetect(self, image: EdgeImage, rgb: np.ndarray) -> TrackResult:
         near = None if self.pose is None else self.pose[:3, 3]
         found = self.initializer().search(image, rgb, near=near)
         if found is None:
@@ -197,7 +211,7 @@ class EdgeTracker:
 
     def refine(
         self,
-        image: np.ndarray,
+        image: EdgeImage,
         world_from_body: Array,
         radii: tuple[float, ...] | None = None,
         planar_rounds: int = 0,
@@ -230,7 +244,7 @@ class EdgeTracker:
         conf = self.score(image, pose_c)
         return self.world_from_camera @ pose_c, conf
 
-    def score(self, image: np.ndarray, camera_from_body: Array, with_residual: bool = False):
+    def score(self, image: EdgeImage, camera_from_body: Array, with_residual: bool = False):
         """Fraction of visible edge samples with an image edge within inlier_px of the projection
         (and, with_residual, the mean distance in px of those edges)."""
         proj = project_samples(self.model, self.camera, camera_from_body)
