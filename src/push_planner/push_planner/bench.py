@@ -34,12 +34,15 @@ POSITION_TOLERANCE = 1e-5
 ORIENTATION_TOLERANCE = 1e-4
 
 
-def _summary(success: list[bool], times_s: list[float]) -> dict[str, float]:
+def _summary(success: list[bool], times_s: list[float], cpu_s: list[float]) -> dict[str, float]:
     t = np.asarray(times_s) * 1000.0
+    c = np.asarray(cpu_s) * 1000.0
     return {
         "success_rate": round(float(np.mean(success)), 4),
         "median_ms": round(float(np.median(t)), 4),
         "p95_ms": round(float(np.percentile(t, 95)), 4),
+        "median_cpu_ms": round(float(np.median(c)), 4),
+        "p95_cpu_ms": round(float(np.percentile(c, 95)), 4),
         "samples": len(success),
     }
 
@@ -81,13 +84,14 @@ def ik_main(argv: list[str]) -> int:
         ("de_ik", lambda g: de.solve(g, seed_q=nominal)),
         ("dls_newton", lambda g: dls.solve(g, nominal)),
     ):
-        ok, times = [], []
+        ok, times, cpu = [], [], []
         for g in goals:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             r = solve(g)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             ok.append(r.position_error <= POSITION_TOLERANCE and r.orientation_error <= ORIENTATION_TOLERANCE)
-        results[name] = _summary(ok, times)
+        results[name] = _summary(ok, times, cpu)
         print(name, json.dumps(results[name]), flush=True)
 
     from ikpy.chain import Chain
@@ -100,14 +104,15 @@ def ik_main(argv: list[str]) -> int:
         active = np.flatnonzero(mask)
         seed_full = np.zeros(len(ik_chain.links))
         seed_full[active] = nominal
-        ok, times = [], []
+        ok, times, cpu = [], [], []
         for g in goals[:n_ikpy]:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             sol = ik_chain.inverse_kinematics_frame(g, initial_position=seed_full, orientation_mode="all")
             times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             dp, dr = pose_error(chain.forward_kinematics(np.asarray(sol)[active]), g)
             ok.append(bool(dp <= POSITION_TOLERANCE and dr <= ORIENTATION_TOLERANCE))
-    results["ikpy"] = _summary(ok, times)
+    results["ikpy"] = _summary(ok, times, cpu)
     print("ikpy", json.dumps(results["ikpy"]), flush=True)
     if tmp is not None:
         Path(tmp.name).unlink(missing_ok=True)
@@ -123,7 +128,9 @@ def ik_main(argv: list[str]) -> int:
         "p95_ms": results["de_ik"]["p95_ms"],
         "ikpy": results["ikpy"],
         "dls_newton": results["dls_newton"],
+        "median_cpu_ms": results["de_ik"]["median_cpu_ms"],
         "speedup_vs_ikpy": round(results["ikpy"]["median_ms"] / results["de_ik"]["median_ms"], 2),
+        "speedup_vs_ikpy_cpu": round(results["ikpy"]["median_cpu_ms"] / results["de_ik"]["median_cpu_ms"], 2),
         "speedup_vs_dls_newton": round(results["dls_newton"]["median_ms"] / results["de_ik"]["median_ms"], 2),
     }
     print(json.dumps(out))

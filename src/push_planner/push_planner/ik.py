@@ -151,7 +151,8 @@ class DifferentialEvolutionIK:
     for speed: children are generated and evaluated in vectorised batches of `batch_size` from the
     current population (batch-asynchronous rather than one child at a time). Stop when the pose is
     within tolerance, when the variance of distances between 100 random member pairs falls below
-    `variance_threshold` (Golem: 1e-5), after `max_rounds`, or at `time_limit_s`.
+    `variance_threshold` (Golem: 1e-5), after `max_rounds`, or at `time_limit_s` (CPU seconds of the calling thread, so a loaded machine does
+    not change the result).
 
     Memetic local refinement (not in the thesis; as memetic/TRAC-IK-style solvers do): each round,
     members are refined (round 0: the seeds and the best, `refine_members` in all; later rounds:
@@ -175,9 +176,9 @@ class DifferentialEvolutionIK:
         batch_size: int | None = None,
         generations_per_round: int = 4,
         max_rounds: int = 40,
-        refine_members: int = 4,
+        refine_members: int = 6,
         restart_members: int = 8,
-        refine_iterations: int = 12,
+        refine_iterations: int = 20,
         w_pos: float = 0.95,
         w_rot: float = 0.05,
         w_home: float = 1e-6,
@@ -316,6 +317,7 @@ class DifferentialEvolutionIK:
         local_sigma: sample the initial population from N(seed_q, local_sigma^2) (workspace mode).
         """
         t0 = time.perf_counter()
+        c0 = time.thread_time()  # the time limit counts this thread's CPU time (robust to a loaded machine)
         g = _check_goal(goal)
         chain = self.chain
         n = chain.dof
@@ -367,7 +369,7 @@ class DifferentialEvolutionIK:
                 best_ok = (float(f_ref[k]), q_ref[k].copy())
                 message = f"converged in round {round_index}"
                 break
-            if time.perf_counter() - t0 > self.time_limit_s:
+            if time.thread_time() - c0 > self.time_limit_s:
                 break
             for _ in range(self.generations_per_round):
                 child, target = self._de_batch(pop, rng)
@@ -385,7 +387,7 @@ class DifferentialEvolutionIK:
                 # one more refinement of the best member happens only if rounds remain
                 if round_index + 1 >= self.max_rounds:
                     break
-            if time.perf_counter() - t0 > self.time_limit_s:
+            if time.thread_time() - c0 > self.time_limit_s:
                 break
         else:
             message = "round limit"
