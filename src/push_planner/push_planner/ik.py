@@ -151,8 +151,8 @@ class DifferentialEvolutionIK:
     for speed: children are generated and evaluated in vectorised batches of `batch_size` from the
     current population (batch-asynchronous rather than one child at a time). Stop when the pose is
     within tolerance, when the variance of distances between 100 random member pairs falls below
-    `variance_threshold` (Golem: 1e-5), after `max_rounds`, or at `time_limit_s` (CPU seconds of the calling thread, so a loaded machine does
-    not change the result).
+    `variance_threshold` (Golem: 1e-5), after `max_rounds`, or
+    at `time_limit_s` (CPU seconds of the calling thread, so a loaded machine does not change the result).
 
     Memetic local refinement (not in the thesis; as memetic/TRAC-IK-style solvers do): each round,
     members are refined (round 0: the seeds and the best, `refine_members` in all; later rounds:
