@@ -250,6 +250,7 @@ class LWPR(BaseEstimator, RegressorMixin):
         return self
 
     def _learn(self, X: Array, Y: Array) -> None:
+        self._tables = None
         Xn = X / self.norm_in_
         Yn = Y / self.norm_out_
         for x, y in zip(Xn, Yn):
@@ -440,24 +441,45 @@ class LWPR(BaseEstimator, RegressorMixin):
             out = out[:, 0]
         return out[0] if single else out
 
+    def _prediction_tables(self) -> dict[str, Array]:
+        """Quantities fixed between updates (recomputed after learning)."""
+        cache = getattr(self, "_tables", None)
+        if cache is not None and cache["K"] == self._K:
+            return cache
+        k = self._K
+        nproj = self.nproj_[:k]
+        norms = np.linalg.norm(self.U_[:k], axis=2)
+        onehot = np.zeros((k, self.n_outputs_))
+        onehot[np.arange(k), self.out_[:k]] = 1.0
+        cache = {
+            "K": k,
+            "unit": self.U_[:k] / np.maximum(norms, 1e-300)[:, :, None],
+            "on": (np.arange(self.max_projections_)[None, :] < nproj[:, None]).astype(float),
+            "rmax": int(nproj.max()) if k else 0,
+            "onehot": onehot,
+            "diag": np.einsum("kii->ki", self.M_[:k]).copy() if self.diag_only else None,
+        }
+        self._tables = cache
+        return cache
+
     def _predict_normalised(self, X: Array) -> Array:
         k = self._K
+        tables = self._prediction_tables()
         dx = X[:, None, :] - self.c_[None, :k]
-        mdx = np.einsum("kij,nkj->nki", self.M_[:k], dx)
+        if tables["diag"] is not None:
+            mdx = dx * tables["diag"][None]
+        else:
+            mdx = np.einsum("kij,nkj->nki", self.M_[:k], dx)
         logw = -0.5 * np.sum(mdx * mdx, axis=2)  # (n, K)
         w = np.exp(logw)
         z = X[:, None, :] - self.x0_[None, :k]
         yk = np.broadcast_to(self.beta0_[:k], w.shape).copy()
-        nproj = self.nproj_[:k]
-        norms = np.linalg.norm(self.U_[:k], axis=2)
-        unit = self.U_[:k] / np.maximum(norms, 1e-300)[:, :, None]
-        for r in range(int(nproj.max()) if k else 0):
-            on = (r < nproj).astype(float)
-            s = np.einsum("nkd,kd->nk", z, unit[:, r]) * on
+        unit, on = tables["unit"], tables["on"]
+        for r in range(tables["rmax"]):
+            s = np.einsum("nkd,kd->nk", z, unit[:, r]) * on[:, r]
             yk += s * self.beta_[:k, r]
             z = z - s[:, :, None] * self.P_[None, :k, r]
-        onehot = np.zeros((k, self.n_outputs_))
-        onehot[np.arange(k), self.out_[:k]] = 1.0
+        onehot = tables["onehot"]
         used = np.where(w > self.w_cutoff, w, 0.0)
         num = (used * yk) @ onehot
         den = used @ onehot

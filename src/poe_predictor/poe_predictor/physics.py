@@ -403,7 +403,7 @@ class PhysicsPredictor(_PhysicsRollout):
 
     def __init__(
         self,
-        temperature: float = 0.01,
+        temperature: float = 1e-4,
         num_particles: int = 300,
         population_size: int = 24,
         generations: int = 20,
@@ -470,7 +470,7 @@ class PhysicsPoEPredictor(_PhysicsRollout):
 
     def __init__(
         self,
-        temperature: float = 0.01,
+        temperature: float = 1e-4,
         num_particles: int = 300,
         population_size: int = 24,
         generations: int = 20,

@@ -169,11 +169,11 @@ class LWPRPredictor(_RegressionPredictor):
 
     def __init__(
         self,
-        init_D_contact: float = 4.0,
-        init_D_other: float = 0.25,
+        init_D_contact: float = 1.0,
+        init_D_other: float = 0.02,
         update_D: bool = False,
         w_gen: float = 0.2,
-        n_passes: int = 2,
+        n_passes: int = 1,
         init_alpha: float = 10.0,
         penalty: float = 1e-6,
         max_receptive_fields: int = 3000,

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from poe_predictor.cross_validation import k_fold_splits
 from poe_predictor.metrics import (
     evaluate_predictions,
