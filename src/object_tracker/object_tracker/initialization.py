@@ -81,6 +81,38 @@ class RestingPoseSearch:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
         return mask.astype(bool)
 
+    def blobs(self, rgb: np.ndarray, min_area: int = 12) -> list[np.ndarray]:
+        """Candidate object regions (work resolution): the connected foreground regions, and
+        the regions of each dominant foreground hue, which separate the object from a finger
+        or arm of another colour overlapping it."""
+        small = cv2.resize(rgb, (self.small.width, self.small.height), interpolation=cv2.INTER_AREA)
+        fg = self.foreground(rgb)
+        masks = [fg]
+        hsv = cv2.cvtColor(np.ascontiguousarray(small), cv2.COLOR_RGB2HSV)
+        coloured = fg & (hsv[:, :, 1] > 60)
+        if coloured.sum() >= min_area:
+            hue = hsv[:, :, 0][coloured].astype(int)
+            hist = np.bincount(hue, minlength=180).astype(float)
+            smooth = sum(np.roll(hist, k) for k in range(-3, 4))
+            taken = np.zeros(180, bool)
+            for _ in range(3):
+                peak = int(np.argmax(np.where(taken, -1.0, smooth)))
+                if taken[peak] or smooth[peak] < 0.15 * coloured.sum():
+                    break
+                near = np.abs((np.arange(180) - peak + 90) % 180 - 90) <= 8
+                taken |= np.abs((np.arange(180) - peak + 90) % 180 - 90) <= 16
+                lut = near[hsv[:, :, 0].astype(int)]
+                masks.append(coloured & lut)
+        out = []
+        for mask in masks:
+            count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+            for i in range(1, count):
+                if stats[i, cv2.CC_STAT_AREA] >= min_area:
+                    blob = labels == i
+                    if not any(np.array_equal(blob, o) for o in out):
+                        out.append(blob)
+        return out
+
     def _silhouettes(self, poses: Array, shape_hw: tuple[int, int]) -> list[np.ndarray]:
         camera_from_world = np.linalg.inv(self.world_from_camera)
         out = []
@@ -101,13 +133,10 @@ class RestingPoseSearch:
 
     def candidate_poses(self, rgb: np.ndarray, near: Array | None = None) -> list[tuple[float, Array]]:
         """(IoU, world pose) candidates, best first."""
-        mask = self.foreground(rgb)
-        count, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-        blobs = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= 12]
         scored: list[tuple[float, Array]] = []
-        for blob in blobs:
-            blob_mask = labels == blob
-            centroid = centroids[blob]
+        for blob_mask in self.blobs(rgb):
+            ys, xs = np.nonzero(blob_mask)
+            centroid = np.array([xs.mean(), ys.mean()])
             if near is not None:
                 g = self._ground_point(centroid, 0.02)
                 if g is None or np.linalg.norm(g[:2] - near[:2]) > self.near_radius:
