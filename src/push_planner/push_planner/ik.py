@@ -151,8 +151,8 @@ class DifferentialEvolutionIK:
     for speed: children are generated and evaluated in vectorised batches of `batch_size` from the
     current population (batch-asynchronous rather than one child at a time). Stop when the pose is
     within tolerance, when the variance of distances between 100 random member pairs falls below
-    `variance_threshold` (Golem: 1e-5), after `max_rounds`, or
-    at `time_limit_s` (CPU seconds of the calling thread, so a loaded machine does not change the result).
+    `variance_threshold` (Golem: 1e-5), after `max_rounds` (the
+    deterministic work budget), or at the wall-clock safety cap `time_limit_s`.
 
     Memetic local refinement (not in the thesis; as memetic/TRAC-IK-style solvers do): each round,
     members are refined (round 0: the seeds and the best, `refine_members` in all; later rounds:
@@ -188,7 +188,7 @@ class DifferentialEvolutionIK:
         position_tolerance: float = 1e-5,
         orientation_tolerance: float = 1e-4,
         variance_threshold: float = 1e-5,
-        time_limit_s: float = 0.1,
+        time_limit_s: float = 0.5,
         collision_free: CollisionFree | None = None,
         seed: int = 0,
     ) -> None:
@@ -317,7 +317,6 @@ class DifferentialEvolutionIK:
         local_sigma: sample the initial population from N(seed_q, local_sigma^2) (workspace mode).
         """
         t0 = time.perf_counter()
-        c0 = time.thread_time()  # the time limit counts this thread's CPU time (robust to a loaded machine)
         g = _check_goal(goal)
         chain = self.chain
         n = chain.dof
@@ -369,7 +368,7 @@ class DifferentialEvolutionIK:
                 best_ok = (float(f_ref[k]), q_ref[k].copy())
                 message = f"converged in round {round_index}"
                 break
-            if time.thread_time() - c0 > self.time_limit_s:
+            if time.perf_counter() - t0 > self.time_limit_s:
                 break
             for _ in range(self.generations_per_round):
                 child, target = self._de_batch(pop, rng)
@@ -387,7 +386,7 @@ class DifferentialEvolutionIK:
                 # one more refinement of the best member happens only if rounds remain
                 if round_index + 1 >= self.max_rounds:
                     break
-            if time.thread_time() - c0 > self.time_limit_s:
+            if time.perf_counter() - t0 > self.time_limit_s:
                 break
         else:
             message = "round limit"

@@ -66,7 +66,7 @@ class PlannerConfig:
     profile_max_step: float = 0.04  # rad, waypoint spacing of the profiled trajectory
     max_joint_speed: float = 0.6  # rad/s, for choosing a duration
     min_duration: float = 1.0
-    time_limit_s: float = 2.0
+    time_limit_s: float = 5.0
     seed: int = 0
 
 
@@ -267,7 +267,7 @@ class PathPlanner:
         except PlanningError as exc:
             return PlanResult(False, str(exc), empty, None, {})
         rng = np.random.default_rng(c.seed if seed is None else seed)
-        deadline = t0 + c.time_limit_s
+        deadline = t0 + c.time_limit_s  # wall-clock safety cap; the sample counts bound the work
         stats: dict[str, float] = {}
         # A start or goal inside the skin (e.g. the finger just above the table) lowers the skin of
         # this query to 90 % of their clearance; the check step shrinks with it.

@@ -37,7 +37,8 @@ PARAMETERS: dict[str, object] = {
     "ik.w_home": 1e-6,
     "ik.w_cur": 1e-6,
     "ik.orientation_scale": 0.02,
-    "ik.time_limit_s": 0.1,
+    "ik.max_rounds": 40,
+    "ik.time_limit_s": 0.5,
     "goal_position_tolerance": 0.002,
     "goal_orientation_tolerance": 0.2,
     "planner.uniform_samples": 250,
@@ -53,7 +54,7 @@ PARAMETERS: dict[str, object] = {
     "planner.home": [0.0, -1.57, 1.57, 1.0, 0.0],
     "planner.anneal_sweeps": 12,
     "planner.max_joint_speed": 0.6,
-    "planner.time_limit_s": 2.0,
+    "planner.time_limit_s": 5.0,
     "planner.seed": 0,
     "push.approach_height": 0.05,
     "push.control_period": 0.04,
@@ -107,6 +108,7 @@ def build_libraries(
         w_cur=float(params["ik.w_cur"]),
         home=np.asarray(params["planner.home"], dtype=float),
         orientation_scale=float(params["ik.orientation_scale"]),
+        max_rounds=int(params["ik.max_rounds"]),
         time_limit_s=float(params["ik.time_limit_s"]),
         collision_free=collision.is_free,
     )
@@ -115,7 +117,7 @@ def build_libraries(
         control_period=float(params["push.control_period"]),
         max_line_error=float(params["push.max_line_error"]),
     )
-    push = PushPlanner(chain, planner, DifferentialEvolutionIK(chain, time_limit_s=0.05), push_config)
+    push = PushPlanner(chain, planner, DifferentialEvolutionIK(chain, max_rounds=8), push_config)
     return chain, planner, ik, push
 
 

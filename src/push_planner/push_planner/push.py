@@ -91,9 +91,9 @@ class PushPlanner:
         self.chain = chain
         self.planner = planner
         self.config = config or PushConfig()
-        self.ik = ik or DifferentialEvolutionIK(chain, time_limit_s=0.05)
+        self.ik = ik or DifferentialEvolutionIK(chain, max_rounds=8)
         self.tracking_ik = DifferentialEvolutionIK(
-            chain, population_size=12, refine_members=2, restart_members=4, max_rounds=6, time_limit_s=0.02
+            chain, population_size=12, refine_members=2, restart_members=4, max_rounds=6
         )
         # The finger may touch the table during a push (sphere resting on it): lower the table a little.
         col = planner.collision
