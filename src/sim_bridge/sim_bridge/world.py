@@ -50,7 +50,7 @@ TABLE_RGBA = (0.55, 0.62, 0.55, 1.0)
 OBJECT_RGBA = (0.95, 0.55, 0.10, 1.0)
 FINGER_RGBA = (0.80, 0.15, 0.10, 1.0)
 # Arm configuration at start and after reset: finger tucked up and back, clear of the push area.
-HOME_JOINT_POSITIONS = (0.0, -2.1, 2.2, 1.2, 0.0)
+HOME_JOINT_POSITIONS = (0.0, -1.57, 1.57, 1.0, 0.0)  # the planner's home: collision free with the skin
 # Parking pose of the free finger (frame A), above and behind the push area, rod pointing up.
 FINGER_PARK_POSE = make_transform(np.eye(3), np.array([0.0, 0.12, 0.25]))
 
