@@ -29,7 +29,7 @@ def _start(ros_env, *params):
     args = []
     for p in params:
         args += ["-p", p]
-    cmd = [sys.executable, "-m", "sim_bridge.sim_node", "--ros-args", *args]
+    cmd = [sys.executable, "-X", "faulthandler", "-m", "sim_bridge.sim_node", "--ros-args", *args]
     proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     device = None
@@ -153,8 +153,10 @@ def test_sim_node_publishes_and_serves(ros_env):
         response = call(spawn, spawn_request("box", [0.08, 0.08, 0.08], x=0.05))
         assert response.success, response.message
         got["/sim/object_pose"].clear()
-        while len(got["/sim/object_pose"]) < 3:
+        deadline = time.monotonic() + 30
+        while len(got["/sim/object_pose"]) < 3 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
+        assert len(got["/sim/object_pose"]) >= 3
         box = got["/sim/object_pose"][-1].pose.position
         assert abs(box.x - 0.05) < 0.01 and abs(box.z - 0.04) < 0.005
         assert call(reset, Trigger.Request()).success
