@@ -233,11 +233,14 @@ class DifferentialEvolutionIK:
         angle = 2.0 * np.arccos(np.clip(half_cos, 0.0, 1.0))
         return f, np.sqrt(f_pos), angle
 
-    def _evaluate(self, q: Array, goal: Array, p_cur: Array | None) -> tuple[Array, Array, Array, Array]:
+    def _evaluate(
+        self, q: Array, goal: Array, p_cur: Array | None, collision_free: CollisionFree | None = None
+    ) -> tuple[Array, Array, Array, Array]:
         tool = self.chain.forward_kinematics(q)
         f, ep, er = self._objective(q, tool, goal, p_cur)
-        if self.collision_free is not None:
-            free = np.asarray(self.collision_free(q), dtype=bool)
+        check = self.collision_free if collision_free is None else collision_free
+        if check is not None:
+            free = np.asarray(check(q), dtype=bool)
             f = np.where(free, f, np.inf)
         return f, ep, er, tool
 
@@ -309,12 +312,14 @@ class DifferentialEvolutionIK:
         current_q: ArrayLike | None = None,
         local_sigma: float | None = None,
         rng_seed: int | None = None,
+        collision_free: CollisionFree | None = None,
     ) -> IKResult:
         """Find joint angles whose tool pose is closest to `goal` (4x4, world frame).
 
         seed_q: a configuration put into the initial population (e.g. a nominal seed or the
         extrapolated previous configuration); current_q: the current configuration (f_cur);
-        local_sigma: sample the initial population from N(seed_q, local_sigma^2) (workspace mode).
+        local_sigma: sample the initial population from N(seed_q, local_sigma^2) (workspace mode);
+        collision_free: hard constraint for this query (default: the solver's `collision_free`).
         """
         t0 = time.perf_counter()
         g = _check_goal(goal)
@@ -336,7 +341,7 @@ class DifferentialEvolutionIK:
         else:
             rand = rng.uniform(chain.lower, chain.upper, (count, n))
         pop = np.vstack([*(s[None] for s in seeds), rand])
-        cost, _, _, _ = self._evaluate(pop, g, p_cur)
+        cost, _, _, _ = self._evaluate(pop, g, p_cur, collision_free)
         evaluations = len(pop)
         best_ok: tuple[float, Array] | None = None
         message = "time limit"
@@ -358,7 +363,7 @@ class DifferentialEvolutionIK:
                 cost[idx[n_best:]] = np.inf
             q_ref, ep_ref, er_ref = self._refine(start, g)
             evaluations += len(idx) * self.refine_iterations
-            f_ref, _, _, _ = self._evaluate(q_ref, g, p_cur)
+            f_ref, _, _, _ = self._evaluate(q_ref, g, p_cur, collision_free)
             improved = f_ref < cost[idx]
             pop[idx[improved]] = q_ref[improved]
             cost[idx[improved]] = f_ref[improved]
@@ -372,7 +377,7 @@ class DifferentialEvolutionIK:
                 break
             for _ in range(self.generations_per_round):
                 child, target = self._de_batch(pop, rng)
-                f_child, _, _, _ = self._evaluate(child, g, p_cur)
+                f_child, _, _, _ = self._evaluate(child, g, p_cur, collision_free)
                 evaluations += len(child)
                 better = f_child < cost[target]
                 if np.any(better):

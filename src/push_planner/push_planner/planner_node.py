@@ -185,6 +185,8 @@ def main(args: list[str] | None = None) -> None:
             self.chain, self.planner, self.ik, self.push = build_libraries(params)
             self.params = params
             self._lock = threading.Lock()
+            # One planning query at a time: the planner keeps per-query state (skin, step).
+            self._plan_lock = threading.Lock()
             self._joints: np.ndarray | None = None
             group = ReentrantCallbackGroup()
             self.create_subscription(JointState, "/joint_states", self._on_joint_state, 10, callback_group=group)
@@ -258,6 +260,24 @@ def main(args: list[str] | None = None) -> None:
 
         # -- services -------------------------------------------------------------------------------
         def _plan_path(self, request: PlanPath.Request, response: PlanPath.Response) -> PlanPath.Response:
+            with self._plan_lock:
+                response = self._plan_path_locked(request, response)
+            if response.success and request.execute:
+                ok, info = self._send(response.trajectory)
+                response.success = ok
+                response.message += "; " + info
+            return response
+
+        def _plan_push(self, request: PlanPush.Request, response: PlanPush.Response) -> PlanPush.Response:
+            with self._plan_lock:
+                response = self._plan_push_locked(request, response)
+            if response.success and request.execute:
+                ok, info = self._send(response.trajectory)
+                response.success = ok
+                response.message += "; " + info
+            return response
+
+        def _plan_path_locked(self, request: PlanPath.Request, response: PlanPath.Response) -> PlanPath.Response:
             try:
                 start = self._start(request.start_joints)
                 goal_q = np.asarray(request.goal_joints, dtype=float)
@@ -291,6 +311,11 @@ def main(args: list[str] | None = None) -> None:
                 response.message = str(exc)
                 self.get_logger().warning(f"plan_path refused: {exc}")
                 return response
+            except Exception as exc:  # keep serving whatever happens in one query
+                response.success = False
+                response.message = f"internal error: {type(exc).__name__}: {exc}"
+                self.get_logger().error(f"plan_path failed: {response.message}")
+                return response
             response.trajectory = self._trajectory_msg(result.trajectory)
             response.goal_position_error = float(dp)
             response.goal_orientation_error = float(dr)
@@ -299,13 +324,9 @@ def main(args: list[str] | None = None) -> None:
                 f"ok: {len(result.path)} waypoints, {len(result.trajectory.times)} points, "
                 f"{result.trajectory.duration:.2f} s, planned in {result.stats.get('plan_ms', 0.0):.0f} ms"
             )
-            if request.execute:
-                ok, info = self._send(response.trajectory)
-                response.success = ok
-                response.message += "; " + info
             return response
 
-        def _plan_push(self, request: PlanPush.Request, response: PlanPush.Response) -> PlanPush.Response:
+        def _plan_push_locked(self, request: PlanPush.Request, response: PlanPush.Response) -> PlanPush.Response:
             try:
                 start = self._start(request.start_joints)
                 p = request.start_pose.position
@@ -330,6 +351,11 @@ def main(args: list[str] | None = None) -> None:
                 response.message = str(exc)
                 self.get_logger().warning(f"plan_push refused: {exc}")
                 return response
+            except Exception as exc:  # keep serving whatever happens in one query
+                response.success = False
+                response.message = f"internal error: {type(exc).__name__}: {exc}"
+                self.get_logger().error(f"plan_push failed: {response.message}")
+                return response
             response.trajectory = self._trajectory_msg(plan.trajectory)
             response.push_start_index = int(plan.push_start_index)
             for t, pose in zip(plan.push_times, plan.push_poses):
@@ -346,10 +372,6 @@ def main(args: list[str] | None = None) -> None:
                 response.finger_trajectory.append(ps)
             response.success = True
             response.message = plan.message
-            if request.execute:
-                ok, info = self._send(response.trajectory)
-                response.success = ok
-                response.message += "; " + info
             return response
 
     rclpy.init(args=args)

@@ -116,12 +116,7 @@ class PushPlanner:
         return g
 
     def _ik_free(self, goal: Array, seed_q: Array, collision: ArmCollisionModel) -> tuple[Array | None, str]:
-        ik = self.ik
-        ik.collision_free = collision.is_free
-        try:
-            r = ik.solve(goal, seed_q=seed_q)
-        finally:
-            ik.collision_free = None
+        r = self.ik.solve(goal, seed_q=seed_q, collision_free=collision.is_free)
         return (r.q, "") if r.success else (None, r.message)
 
     def choose_tilt(
