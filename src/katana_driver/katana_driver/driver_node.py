@@ -127,13 +127,18 @@ class KatanaDriverNode(Node):
         )
         self.create_service(Trigger, "/driver/stop", self._on_stop, callback_group=group)
         self._was_connected = False
+        self._last_warning = time.monotonic()
         self.create_timer(0.2, self._watch_link)
         self.link.start()
         self.get_logger().info(f"katana driver ready on {g('port').value}")
 
     def _watch_link(self) -> None:
+        now = time.monotonic()
         if self.link.connected and not self._was_connected:
             self.get_logger().info(f"connected to the firmware at {self.link.url}")
+        elif not self.link.connected and now - self._last_warning > 5.0:
+            self._last_warning = now
+            self.get_logger().warning(f"no firmware link: {self.link.last_error or 'connecting'}; retrying")
         self._was_connected = self.link.connected
 
     def _publish_joint_state(self) -> None:
