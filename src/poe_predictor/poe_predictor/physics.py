@@ -37,8 +37,9 @@ Deviations (documented; speed and robustness):
   previous step (an approach step), the DE is skipped: q = identity, E = 0 (the minimum up to
   DE noise). Candidates are parametrised by the twist about the centre of mass in body axes;
   the DE (population 24, 20 generations) is followed by 10 generations in a box shrunk to a
-  tenth around the best (local refinement), and seeded with the identity, the previous step's
-  motion and the finger's translation.
+  tenth around the best (local refinement) and a compass search (12 probes per batch, step
+  halved on failure, polish_iterations batches), and seeded with the identity, the previous
+  step's motion and the finger's translation.
 - The first step uses v_t-1 = v_t (the object starts at rest).
 """
 
@@ -207,6 +208,7 @@ _DE_PARAMS = (
     "generations",
     "refine_generations",
     "refine_width",
+    "polish_iterations",
     "de_factor",
     "de_crossover",
     "max_rotation",
@@ -229,6 +231,7 @@ class _PhysicsRollout:
         generations: int,
         refine_generations: int,
         refine_width: float,
+        polish_iterations: int,
         de_factor: float,
         de_crossover: float,
         max_rotation: float,
@@ -241,6 +244,7 @@ class _PhysicsRollout:
         self.generations = generations
         self.refine_generations = refine_generations
         self.refine_width = refine_width
+        self.polish_iterations = polish_iterations
         self.de_factor = de_factor
         self.de_crossover = de_crossover
         self.max_rotation = max_rotation
@@ -330,7 +334,18 @@ class _PhysicsRollout:
                 crossover=self.de_crossover,
                 initial_population=result.population[np.argsort(result.fitness)[: self.population_size // 2]],
             )
-        best_x = result.x
+        best_x, best_f = result.x, result.fun
+        step = bound * self.refine_width * 0.5
+        directions = np.concatenate([np.eye(6), -np.eye(6)])
+        for _ in range(self.polish_iterations):  # compass search: 12 probes per batch, halving the step
+            probes = np.clip(best_x + directions * step, -bound, bound)
+            values = objective(probes)
+            k = int(np.argmin(values))
+            if values[k] < best_f:
+                best_x, best_f = probes[k], float(values[k])
+            else:
+                step = step * 0.5
+        result.fun = best_f
         if objective(np.zeros((1, 6)))[0] <= result.fun:  # keep the object still unless moving is better
             best_x = np.zeros(6)
         best = physics.body_motions(best_x[None])
@@ -409,6 +424,7 @@ class PhysicsPredictor(_PhysicsRollout):
         generations: int = 20,
         refine_generations: int = 10,
         refine_width: float = 0.1,
+        polish_iterations: int = 12,
         de_factor: float = 0.5,
         de_crossover: float = 0.9,
         max_rotation: float = 0.25,
@@ -422,6 +438,7 @@ class PhysicsPredictor(_PhysicsRollout):
             generations,
             refine_generations,
             refine_width,
+            polish_iterations,
             de_factor,
             de_crossover,
             max_rotation,
@@ -476,6 +493,7 @@ class PhysicsPoEPredictor(_PhysicsRollout):
         generations: int = 20,
         refine_generations: int = 10,
         refine_width: float = 0.1,
+        polish_iterations: int = 12,
         de_factor: float = 0.5,
         de_crossover: float = 0.9,
         max_rotation: float = 0.25,
@@ -496,6 +514,7 @@ class PhysicsPoEPredictor(_PhysicsRollout):
             generations,
             refine_generations,
             refine_width,
+            polish_iterations,
             de_factor,
             de_crossover,
             max_rotation,
