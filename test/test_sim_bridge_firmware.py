@@ -1,5 +1,5 @@
 """sim_node's firmware emulator driven through its pty by the katana_driver link layer: the
-simulated arm follows streamed cubic segments and /joint_states shows it."""
+simulated arm follows streamed cubic segments (the encoder counts the emulator reports)."""
 
 import signal
 import subprocess
