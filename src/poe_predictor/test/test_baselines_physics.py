@@ -1,5 +1,6 @@
 """Simplified physics (thesis Chapter 6): work terms, pushes, the Boltzmann density, physics_poe."""
 
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -112,7 +113,7 @@ def test_boltzmann_density_prefers_equilibrium_and_flattens_with_temperature():
         p = np.exp(boltzmann_log_density(energies, temperature, normalise=True))
         assert p.sum() == pytest.approx(1.0)
         peaks.append(p.max())
-    assert all(a > b for a, b in zip(peaks, peaks[1:]))  # flatter as the temperature rises
+    assert all(a > b for a, b in itertools.pairwise(peaks))  # flatter as the temperature rises
     assert peaks[-1] == pytest.approx(1.0 / len(energies), rel=1e-2)  # T -> infinity: uniform
     with pytest.raises(ValueError, match="temperature"):
         boltzmann_log_density(energies, 0.0)
