@@ -202,3 +202,17 @@ def test_stop_freezes_then_the_next_trajectory_starts_from_there(cell):
     t2, p2, v2 = smooth(here, -DELTA / 4, 1.0)
     again = cell.executor.execute(t2, p2, v2)  # CLEAR, then a FIRST segment from the frozen pose
     assert again.wait(10) and again.success, again.message
+
+
+def test_firmware_buffer_kept_between_the_low_and_high_marks(cell):
+    t, p, v = smooth(HOME, DELTA, 3.0)  # 60 segments of 50 ms
+    motion = cell.executor.execute(t, p, v)
+    fills = []
+    while not motion.wait(0.01):
+        s = cell.link.state
+        if 0.1 < motion.progress < 0.6:  # after the first fill, while segments remain to be sent
+            fills.append(s.fill)
+    assert motion.success, motion.message
+    assert len(fills) > 50
+    assert max(fills) <= cell.link.high_mark
+    assert min(fills) >= cell.link.low_mark - 2  # refilled at the low mark, one segment runs meanwhile
