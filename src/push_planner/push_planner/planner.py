@@ -9,7 +9,8 @@
    path, A* again, `local_replans` times with d_max shrinking by `d_max_shrink` each time.
 3. Path optimisation (4.4.4.3): simulated annealing of the waypoints with the moves of Eqs.
    4.75-4.76, energy 4.77-4.78 and a logarithmic schedule (C.8); a move is rejected if its path
-   segments collide or exceed `max_segment` in f_dist. Deviation for speed: the interior waypoints
+   segments collide or exceed `max_segment` in f_dist. Deviations: a greedy line-of-sight shortcut
+   of the waypoints first (shorter paths, fewer waypoints to anneal), and the interior waypoints
    are annealed in two vectorised half-sweeps (odd, then even indices; waypoints of one parity do
    not share segments, so their moves are independent).
 4. Path profiling (4.4.4.4): the path is densified and timed with a minimum-jerk velocity profile
@@ -55,7 +56,8 @@ class PlannerConfig:
     w_pos: float = 1.0
     w_rot: float = 0.05
     home: list[float] = field(default_factory=lambda: [0.0, -1.57, 1.57, 1.0, 0.0])
-    anneal_sweeps: int = 12  # Golem: 500 iterations per waypoint
+    shortcut: bool = True  # line-of-sight shortcut before annealing (not in the thesis)
+    anneal_sweeps: int = 8  # Golem: 500 iterations per waypoint
     anneal_t0: float = 0.1
     anneal_t1: float = 0.01
     anneal_c0: float = 0.01
@@ -200,6 +202,18 @@ class PathPlanner:
         samples = np.vstack(parts)
         return samples[self.collision.is_free(samples, self._skin)]
 
+    def _shortcut(self, path: Array) -> Array:
+        """Greedy line-of-sight shortcut: from each kept waypoint jump to the farthest visible one."""
+        keep = [0]
+        i = 0
+        while i < len(path) - 1:
+            later = np.arange(i + 1, len(path))
+            free = self._edges_free(np.repeat(path[i][None], len(later), axis=0), path[later])
+            j = int(later[np.flatnonzero(free)].max()) if free.any() else i + 1
+            keep.append(j)
+            i = j
+        return path[keep]
+
     # -- simulated annealing (Eqs. 4.75-4.78) ------------------------------------------------------
     def _anneal(self, path: Array, rng: np.random.Generator, deadline: float) -> tuple[Array, int]:
         c = self.config
@@ -308,6 +322,8 @@ class PathPlanner:
                 loc = self._astar(verts, 0, 1, d_max, deadline)
                 if loc is not None:
                     path = verts[loc]
+            if c.shortcut:
+                path = self._shortcut(path)
             path, accepted = self._anneal(path, rng, deadline)
             stats["annealed_moves"] = float(accepted)
         # Drop waypoints that the straight line skips anyway is not done: keep the checked segments.

@@ -52,7 +52,7 @@ PARAMETERS: dict[str, object] = {
     "planner.w_pos": 1.0,
     "planner.w_rot": 0.05,
     "planner.home": [0.0, -1.57, 1.57, 1.0, 0.0],
-    "planner.anneal_sweeps": 12,
+    "planner.anneal_sweeps": 8,
     "planner.max_joint_speed": 0.6,
     "planner.time_limit_s": 5.0,
     "planner.seed": 0,
