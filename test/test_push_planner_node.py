@@ -72,6 +72,12 @@ def test_planner_node_serves_and_refuses_bad_requests(planner, ros_env):
         assert pts[-1].positions.tolist() == pytest.approx([0.8, -1.2, 1.2, 0.9, 0.3], abs=1e-9)
         assert len(pts[-1].velocities) == 5
 
+        # With execute but no driver running: the plan comes back, success false with the reason.
+        req.execute = True
+        res = call(executor, path_client, req)
+        assert not res.success and "/driver/execute_trajectory not available" in res.message
+        assert len(res.trajectory.points) == len(pts)
+
         # Bad input: each refused with a reason.
         bad = [
             (PlanPath.Request(start_joints=HOME, goal_joints=[math.nan, 0, 0, 0, 0]), "NaN"),
