@@ -17,6 +17,10 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- the firmware emulator speaks the serial protocol defined in katana_driver.protocol -->
+  <exec_depend>katana_driver</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-pybullet</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
