@@ -40,6 +40,7 @@ def test_thesis_numbers_are_the_tables_and_belong_to_run_methods():
 def test_experiment_ids_and_bad_id():
     assert experiment_ids("all") == list(range(1, 10))
     assert experiment_ids("4") == [4]
+    assert experiment_ids("3,1,3") == [3, 1]
     with pytest.raises(ValueError, match="experiment: unknown '42'"):
         experiment_ids("42")
 

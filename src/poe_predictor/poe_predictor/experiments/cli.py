@@ -194,7 +194,7 @@ def _handler(args: argparse.Namespace) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("id", help="experiment 1-9 or all")
+    parser.add_argument("id", help="experiment 1-9, a comma list (1,2,3) or all")
     parser.add_argument(
         "--trials",
         type=int,

@@ -58,8 +58,8 @@ class Experiment:
     trials: int  # trials in the training pool (and in the CV pool)
     test_trials: int = 0  # trials in a separate test pool (0 = same as trials)
     sizes: tuple[int, ...] = ()  # training sizes of a convergence curve (Fig. 5.15, 5.24)
-    quick_methods: tuple[str, ...] = ("global", "poe", "lwpr")
-    quick_trials: int = 8
+    quick_methods: tuple[str, ...] = ("global", "poe")  # cheap ones: --quick checks structure, not accuracy
+    quick_trials: int = 6
     figures: tuple[str, ...] = ()
     notes: str = ""
 
@@ -107,7 +107,7 @@ EXPERIMENTS: dict[int, Experiment] = {
             ("global", "poe_local", "poe", "lwpr", "knn"),
             trials=1112,  # 9/10 of 1112 = 1000 training trials per fold
             sizes=(10, 30, 100, 300, 1000),
-            quick_methods=("global", "poe", "lwpr"),
+            quick_methods=("global", "poe", "knn"),
             figures=("fig_5_15",),
         ),
         Experiment(
@@ -214,13 +214,19 @@ FIGURES: dict[str, tuple[str, tuple[int, ...], str]] = {
 
 
 def experiment_ids(spec: str) -> list[int]:
-    """'all' -> every id; '3' -> [3]; ValueError names the choices."""
+    """'all' -> every id; '3' -> [3]; '1,2,3' -> [1, 2, 3]; ValueError names the choices."""
     if spec == "all":
         return sorted(EXPERIMENTS)
-    try:
-        ident = int(spec)
-    except ValueError:
-        ident = -1
-    if ident not in EXPERIMENTS:
-        raise ValueError(f"experiment: unknown {spec!r} (expected one of {', '.join(map(str, EXPERIMENTS))} or all)")
-    return [ident]
+    ids = []
+    for part in spec.split(","):
+        try:
+            ident = int(part)
+        except ValueError:
+            ident = -1
+        if ident not in EXPERIMENTS:
+            raise ValueError(
+                f"experiment: unknown {part!r} (expected one of {', '.join(map(str, EXPERIMENTS))}, a comma list or all)"
+            )
+        if ident not in ids:
+            ids.append(ident)
+    return ids
