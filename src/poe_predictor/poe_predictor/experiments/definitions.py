@@ -225,7 +225,8 @@ def experiment_ids(spec: str) -> list[int]:
             ident = -1
         if ident not in EXPERIMENTS:
             raise ValueError(
-                f"experiment: unknown {part!r} (expected one of {', '.join(map(str, EXPERIMENTS))}, a comma list or all)"
+                f"experiment: unknown {part!r} "
+                f"(expected one of {', '.join(map(str, EXPERIMENTS))}, a comma list or all)"
             )
         if ident not in ids:
             ids.append(ident)
