@@ -1,7 +1,8 @@
 """Link layer: streams cubic segments to the firmware over a pyserial URL (PROTOCOL.md).
 
 One thread owns the port. It keeps the firmware buffer between a low and a high mark (refill
-starts at or below the low mark and stops at the high mark), keeps up to `window` segments in
+starts at or below the low mark, or when less than `min_lookahead_s` of motion is buffered - short
+segments - and stops at the high mark), keeps up to `window` segments in
 flight, retransmits on NAK or reply timeout (go-back-N from the id the firmware expects; the
 firmware acknowledges duplicates without queueing them, so nothing is lost or duplicated),
 polls the firmware state every `state_period_s`, and reconnects when the port disappears.
@@ -24,6 +25,7 @@ import serial
 
 from katana_driver import protocol as proto
 from katana_driver.encoders import counts_to_angles
+from katana_driver.limits import TICK_S
 
 log = logging.getLogger("katana_driver.link")
 
@@ -103,6 +105,7 @@ class KatanaLink:
         max_retries: int = 25,
         give_up_s: float = 1.0,
         redundant_start: int = 2,
+        min_lookahead_s: float = 0.15,
         state_period_s: float = 0.01,
         state_timeout_s: float = 1.0,
         reconnect_period_s: float = 0.2,
@@ -118,6 +121,7 @@ class KatanaLink:
         self.max_retries = max_retries
         self.give_up_s = give_up_s
         self.redundant_start = redundant_start
+        self.min_lookahead_s = min_lookahead_s
         self.state_period_s = state_period_s
         self.state_timeout_s = state_timeout_s
         self.reconnect_period_s = reconnect_period_s
@@ -140,6 +144,8 @@ class KatanaLink:
         self._commands: deque[_Command] = deque()
         self._deferred_faults: list[str] = []
         self._redundant_left = 0
+        self._sent_ticks: dict[int, int] = {}  # duration of each sent segment the firmware has not started
+        self._exec_id = -1
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
@@ -220,6 +226,8 @@ class KatanaLink:
                 self._outbox.clear()
                 for sid in [i for i in self._inflight if i > after_id]:
                     del self._inflight[sid]
+                for sid in [i for i in self._sent_ticks if i > after_id]:
+                    del self._sent_ticks[sid]
                 self._next_id = max(self._next_id, self._last_sent_id + 1)
                 ids = self._queue_segments(durations, coeffs, first=False, last=last, replace_after=after_id)
             self._refilling = True
@@ -231,6 +239,7 @@ class KatanaLink:
         with self._lock:
             self._outbox.clear()
             self._inflight.clear()
+            self._sent_ticks.clear()
         return self._command(proto.STOP, b"", timeout)
 
     def clear(self, timeout: float = 1.0) -> tuple[bool, str]:
@@ -238,6 +247,7 @@ class KatanaLink:
         with self._lock:
             self._outbox.clear()
             self._inflight.clear()
+            self._sent_ticks.clear()
             self._next_id = max(self._next_id, self._last_sent_id + 1)
             payload = proto.encode_clear(self._next_id)
         return self._command(proto.CLEAR, payload, timeout)
@@ -305,6 +315,7 @@ class KatanaLink:
         with self._lock:
             self._outbox.clear()
             self._inflight.clear()
+            self._sent_ticks.clear()
             for cmd in list(self._pending.values()) + list(self._commands):
                 cmd.ok, cmd.message = False, f"link lost: {reason}"
                 cmd.done.set()
@@ -428,9 +439,16 @@ class KatanaLink:
     def _estimated_fill(self) -> int:
         return self._fw_fill + len(self._inflight)
 
+    def _buffered_s(self) -> float:
+        """Seconds of motion sent but not yet started by the firmware (segments after the executing one)."""
+        for sid in [i for i in self._sent_ticks if i <= self._exec_id]:
+            del self._sent_ticks[sid]
+        return sum(self._sent_ticks.values()) * TICK_S
+
     def _pump(self, now: float) -> None:
         fill = self._estimated_fill()
-        if fill <= self.low_mark and self._outbox:
+        short = self.min_lookahead_s > 0 and self._buffered_s() < self.min_lookahead_s
+        if (fill <= self.low_mark or short) and self._outbox:
             if not self._refilling and self._inflight == {} and self._fw_fill < self.low_mark:
                 self.stats.low_mark_hits += 1
             self._refilling = True
@@ -451,6 +469,7 @@ class KatanaLink:
             )
             head.sent_at = head.first_sent = now
             self._inflight[head.seg_id] = head
+            self._sent_ticks[head.seg_id] = head.duration
             self._last_sent_id = max(self._last_sent_id, head.seg_id)
             self._write(head.frame)
             self.stats.segments_sent += 1
@@ -532,11 +551,14 @@ class KatanaLink:
         reason = f"firmware refused segment {msg.seg_id}: {msg.reason}"
         self._outbox.clear()
         self._inflight.clear()
+        self._sent_ticks.clear()
         self._deferred_faults.append(reason)  # reported outside the lock (callbacks take their own locks)
 
     def _on_state_msg(self, msg: proto.StateMsg, now: float) -> None:
         self.stats.states += 1
         self._fw_fill = msg.fill
+        if msg.exec_seg_id != proto.NO_SEGMENT:
+            self._exec_id = msg.exec_seg_id
         state = FirmwareState(
             stamp=now,
             tick=msg.tick,
