@@ -158,7 +158,7 @@ class DifferentialEvolutionIK:
     members are refined (round 0: the seeds and the best, `refine_members` in all; later rounds:
     a quarter of `restart_members` best members and the rest fresh uniform random restarts written
     over the worst members) with a vectorised Levenberg-Marquardt (damped
-    least squares, Eq. 4.53) on the residual (p* - p, s log(R* R^T)), s = `orientation_scale` (m/rad),
+    least squares, Eq. 4.47) on the residual (p* - p, s log(R* R^T)), s = `orientation_scale` (m/rad),
     and written back into the population (Lamarckian). Final selection: among candidates within the
     tolerances the lowest f; otherwise the lowest f. For a 5-DOF arm an unreachable goal returns the
     best reachable pose, with its position and orientation errors reported.
@@ -246,36 +246,48 @@ class DifferentialEvolutionIK:
 
     # -- local refinement -------------------------------------------------------------------------
     def _refine(self, q: Array, goal: Array) -> tuple[Array, Array, Array]:
-        """Vectorised Levenberg-Marquardt on the weighted pose residual; returns (q, ep, er)."""
+        """Vectorised Levenberg-Marquardt on the weighted pose residual; returns (q, ep, er).
+
+        Each step solves the damped normal equations (J^T J + lambda^2 I) dq = J^T e (Eq. 4.47, the
+        same step as Eq. 4.53, cheaper than an SVD for 5 joints); lambda adapts per member.
+        """
         lower, upper, w = self.chain.lower, self.chain.upper, self._w
-        lam = np.full(len(q), 1e-3)
+        lam = np.full(len(q), 1e-4)
+        eye = np.eye(q.shape[1])
+        gp, gr = goal[:3, 3], goal[:3, :3]
         st = self.chain.state(q)
-        res = np.concatenate([goal[:3, 3] - st.tool[:, :3, 3], _rotation_error(st.tool[:, :3, :3], goal[:3, :3])], -1)
-        err = np.einsum("bi,bi->b", res * w, res * w)
-        jac = self.chain.manipulator_jacobian(q, st)
+        res = np.concatenate([gp - st.tool[:, :3, 3], _rotation_error(st.tool[:, :3, :3], gr)], -1)
+        rw = res * w
+        err = (rw * rw).sum(-1)
+        jac = self.chain.manipulator_jacobian(q, st) * w[:, None]
         tol_p2 = (0.3 * self.position_tolerance) ** 2
         tol_r2 = (0.3 * self.orientation_tolerance) ** 2
         for _ in range(self.refine_iterations):
             sq = res * res
-            done = (sq[:, :3].sum(-1) <= tol_p2) & (sq[:, 3:].sum(-1) <= tol_r2)
-            if done.any():
+            if ((sq[:, :3].sum(-1) <= tol_p2) & (sq[:, 3:].sum(-1) <= tol_r2)).any():
                 break
-            step = _dls_batch(jac * w[:, None], res * w, lam)
+            jt = np.swapaxes(jac, -1, -2)
+            normal = jt @ jac + (lam**2)[:, None, None] * eye
+            step = np.linalg.solve(normal, jt @ rw[:, :, None])[..., 0]
             q_new = np.clip(q + step, lower, upper)
             st_new = self.chain.state(q_new)
-            res_new = np.concatenate(
-                [goal[:3, 3] - st_new.tool[:, :3, 3], _rotation_error(st_new.tool[:, :3, :3], goal[:3, :3])], -1
-            )
-            err_new = np.einsum("bi,bi->b", res_new * w, res_new * w)
+            res_new = np.concatenate([gp - st_new.tool[:, :3, 3], _rotation_error(st_new.tool[:, :3, :3], gr)], -1)
+            rw_new = res_new * w
+            err_new = (rw_new * rw_new).sum(-1)
             better = err_new < err
             lam = np.where(better, np.maximum(lam * 0.3, 1e-7), np.minimum(lam * 5.0, 1.0))
-            if np.any(better):
-                q = np.where(better[:, None], q_new, q)
-                res = np.where(better[:, None], res_new, res)
+            if better.all():
+                q, res, rw, err = q_new, res_new, rw_new, err_new
+                jac = self.chain.manipulator_jacobian(q_new, st_new) * w[:, None]
+            elif better.any():
+                b1 = better[:, None]
+                q = np.where(b1, q_new, q)
+                res = np.where(b1, res_new, res)
+                rw = np.where(b1, rw_new, rw)
                 err = np.where(better, err_new, err)
-                jac_new = self.chain.manipulator_jacobian(q_new, st_new)
+                jac_new = self.chain.manipulator_jacobian(q_new, st_new) * w[:, None]
                 jac = np.where(better[:, None, None], jac_new, jac)
-        return q, np.linalg.norm(res[:, :3], axis=-1), np.linalg.norm(res[:, 3:], axis=-1)
+        return q, np.sqrt((res[:, :3] ** 2).sum(-1)), np.sqrt((res[:, 3:] ** 2).sum(-1))
 
     # -- differential evolution -------------------------------------------------------------------
     def _de_batch(self, pop: Array, rng: np.random.Generator) -> tuple[Array, Array]:
@@ -411,14 +423,6 @@ class DifferentialEvolutionIK:
         return IKResult(
             q_best, pose, float(dp), float(dr), success, f_best, evaluations, time.perf_counter() - t0, message
         )
-
-
-def _dls_batch(jac: Array, res: Array, lam: Array) -> Array:
-    """Batched DLS step J^T (J J^T + lambda^2 I)^-1 e with per-member damping (Eq. 4.53 via SVD)."""
-    u, s, vt = np.linalg.svd(jac, full_matrices=False)
-    gain = s / (s**2 + lam[:, None] ** 2)
-    ut_e = np.einsum("bmk,bm->bk", u, res)
-    return np.einsum("bkn,bk->bn", vt, gain * ut_e)
 
 
 __all__ = [
