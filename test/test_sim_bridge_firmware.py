@@ -10,6 +10,8 @@ import time
 import numpy as np
 import pytest
 
+from sim_bridge.world import HOME_JOINT_POSITIONS
+
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
@@ -55,7 +57,7 @@ def test_arm_follows_segments_streamed_over_the_serial_link(ros_env, transport):
         assert state is not None
         q0 = state.positions.copy()
         # The emulator reads the simulated arm at its home configuration.
-        assert np.allclose(q0, [0.0, -2.1, 2.2, 1.2, 0.0], atol=0.02), q0
+        assert np.allclose(q0, HOME_JOINT_POSITIONS, atol=0.02), q0
         goal = q0 + np.array([0.4, 0.2, -0.2, 0.1, 0.5])
         times = np.linspace(0.0, 2.0, 5)
         s = (1 - np.cos(np.pi * times / 2.0)) / 2.0

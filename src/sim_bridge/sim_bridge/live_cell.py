@@ -44,6 +44,7 @@ class LiveCellConfig:
     firmware_port: int = 0
     firmware_device_link: str = ""
     firmware_watchdog: bool = True
+    render_process: bool = True
     object_shape: ObjectShape | None = field(default_factory=ObjectShape.standard_polyflap)
     object_pose: Array | None = None
 
@@ -86,6 +87,20 @@ class LiveCell:
             seed=config.camera_seed,
         )
         self.steps = 0
+        self.renderer = None
+        if config.render_process:
+            from sim_bridge.render_worker import RenderWorker
+
+            self.renderer = RenderWorker(
+                dict(
+                    width=config.camera_width,
+                    height=config.camera_height,
+                    rate_hz=config.camera_rate,
+                    noise_std=config.camera_noise_std,
+                    blur_sigma=config.camera_blur_sigma,
+                    seed=config.camera_seed,
+                )
+            )
         self._rates = {
             "camera": _Rate(config.camera_rate),
             "poses": _Rate(config.pose_rate),
@@ -154,9 +169,31 @@ class LiveCell:
         self.world.spawn_object(shape, pose)
 
     def render(self) -> np.ndarray:
+        """An image of the current state, rendered here (blocking)."""
         return self.camera.render(self.world)
 
+    def camera_frames(self, due: Due, wait: bool = False) -> list[tuple[int, np.ndarray]]:
+        """Frames ready to publish, (stamp_ns, rgb8): rendered now (no render process) or the
+        render process's finished frames. A due frame goes to the render process; if it is still
+        busy the frame is dropped, or with wait=True (as fast as possible) its last frame is
+        awaited first, so that no frame is lost."""
+        if self.renderer is None:
+            return [(self.stamp_ns, self.render())] if due.camera else []
+        frames = []
+        done = self.renderer.poll(None if (wait and due.camera) else 0.0)
+        if done is not None:
+            frames.append(done)
+        if due.camera:
+            self.renderer.submit(self.world, self.stamp_ns)
+        return frames
+
+    @property
+    def dropped_frames(self) -> int:
+        return 0 if self.renderer is None else self.renderer.dropped
+
     def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
         if self.transport is not None:
             try:
                 self.transport.close()

@@ -61,6 +61,7 @@ def make_node():
                 firmware_transport=str(_declare(self, "firmware_transport", "pty")),
                 firmware_port=int(_declare(self, "firmware_port", 0)),
                 firmware_device_link=str(_declare(self, "firmware_device_link", "")),
+                render_process=bool(_declare(self, "render_process", True)),
             )
             config.firmware_watchdog = self.real_time
             spawn = bool(_declare(self, "spawn_object", True))
@@ -128,9 +129,8 @@ def make_node():
                 if world.object is not None:
                     self.object_pub.publish(self._pose_stamped(world.object_pose(), stamp))
                 self.finger_pub.publish(self._pose_stamped(world.finger_pose(), stamp))
-            if due.camera:
-                rgb = self.cell.render()
-                header = self._header(stamp, CAMERA_FRAME)
+            for frame_stamp, rgb in self.cell.camera_frames(due, wait=not self.real_time):
+                header = self._header(frame_stamp, CAMERA_FRAME)
                 img = self._msgs["Image"](header=header, height=rgb.shape[0], width=rgb.shape[1], encoding="rgb8")
                 img.is_bigendian = 0
                 img.step = rgb.shape[1] * 3

@@ -239,6 +239,15 @@ class CellWorld:
         self.object = SpawnedObject(shape, body, inertial_from_body, pose.copy())
         return body
 
+    def set_object_pose(self, pose: Array) -> None:
+        """Teleport the object's body frame to pose (4x4, world), at rest (for rendering copies)."""
+        if self.object is None:
+            raise RuntimeError("no object spawned")
+        base = np.asarray(pose, float) @ transform_inverse(self.object.inertial_from_body)
+        pos, quat = _pose_parts(base)
+        self.client.resetBasePositionAndOrientation(self.object.body_id, pos, quat)
+        self.client.resetBaseVelocity(self.object.body_id, [0, 0, 0], [0, 0, 0])
+
     def remove_object(self) -> None:
         if self.object is not None:
             self.client.removeBody(self.object.body_id)
