@@ -4,8 +4,9 @@ Sequences (object_tracker.scenes.standard_sequences) at 640x480 and 15 Hz with t
 view: standard polyflap slide, rotate, tip back, topple; box slide and rotate. Rendered by
 sim_bridge's TableCamera over a CellWorld when sim_bridge is installed (--source auto), with
 the object and finger placed at scripted ground-truth poses; else by this package's pybullet
-scene. The tracker starts from the first frame's true pose; initialisation is measured
-separately on random resting placements with no pose given.
+scene. With sim_bridge, also real pushes of the simulator (sim_bridge.pushes, scenario
+"mixed", pybullet physics; --sim-pushes N), rendered the same way. The tracker starts from
+the first frame's true pose; initialisation is measured separately on random resting placements with no pose given.
 
 Rotation error convention: the smallest angle between the estimate and truth over the body
 symmetries S of the shape (object_tracker.model.body_symmetries: rotations mapping the
@@ -14,7 +15,11 @@ standard polyflap's flange swap (180 deg about body (0, 1, 1)/sqrt 2, the two lo
 to the 4 mm thickness), the box's 180-degree turns about its axes (D2; more for equal sides).
 The position error uses the same S. A frame counts as lost when the tracker reports no pose
 or its error exceeds 10 mm or 10 degrees; accuracy figures are over the frames with a pose.
-Timing: wall time of EdgeTracker.update per frame, OpenCV on one thread.
+Timing: CPU time (time.process_time) of EdgeTracker.update per frame with OpenCV on one
+thread, i.e. the cost on one core even when the machine is shared; the wall time is reported too.
+topple_recovery_s: per toppling sequence (scripted, or a sim push whose object turned faster than
+90 deg/s), the time from the end of the fall until the track is within 5 mm / 5 deg for good;
+the worst over the topples.
 Baseline in the same run: holding the first pose (no tracking).
 Last printed line: one JSON object.
 """
@@ -30,7 +35,13 @@ import cv2
 import numpy as np
 
 from object_tracker.model import Camera, body_symmetries
-from object_tracker.scenes import make_renderer, resting_pose, standard_sequences
+from object_tracker.scenes import (
+    make_renderer,
+    resting_pose,
+    sim_bridge_available,
+    sim_push_sequences,
+    standard_sequences,
+)
 from object_tracker.tracker import EdgeTracker
 from pushcell_common.rigid_body import make_transform, rotation_angle
 from pushcell_common.shapes import ObjectShape
@@ -62,11 +73,12 @@ def run_sequence(seq, width: int, height: int, source: str) -> dict:
         renderer.close()
     symmetries = body_symmetries(seq.shape)
     tracker.initialize(seq.images[0], seq.object_poses[0])
-    pos, rot, times, lost, static, rot_identity = [], [], [], [], [], []
+    pos, rot, times, wall, lost, static, rot_identity = [], [], [], [], [], [], []
     for k, image in enumerate(seq.images):
-        t0 = time.perf_counter()
+        w0, t0 = time.perf_counter(), time.process_time()
         result = tracker.update(image)
-        times.append(1000.0 * (time.perf_counter() - t0))
+        times.append(1000.0 * (time.process_time() - t0))
+        wall.append(1000.0 * (time.perf_counter() - w0))
         truth = seq.object_poses[k]
         static.append(pose_errors(seq.object_poses[0], truth, symmetries)[0])
         if result.pose is None:
@@ -86,13 +98,17 @@ def run_sequence(seq, width: int, height: int, source: str) -> dict:
         "pos_err_mm_max": float(np.nanmax(pos_a)) if np.isfinite(pos_a).any() else None,
         "rot_err_deg_mean": float(np.nanmean(rot_a)) if np.isfinite(rot_a).any() else None,
         "ms_per_frame_median": float(np.median(times)),
+        "wall_ms_per_frame_median": float(np.median(wall)),
         "frames_lost": int(np.sum(lost)),
         "static_pos_err_mm_mean": float(np.mean(static)),
         "rot_err_deg_mean_without_symmetry": float(np.mean(rot_identity)) if rot_identity else None,
         "_pos": pos_a,
         "_rot": rot_a,
         "_times": times,
+        "_wall": np.array(wall),
     }
+    if seq.topple_end_index is None:
+        seq.topple_end_index = topple_end_index(seq.object_poses, seq.rate_hz)
     if seq.topple_end_index is not None:
         ok = np.isfinite(pos_a) & (pos_a <= RECOVERED_MM) & (rot_a <= RECOVERED_DEG)
         recovered = None
@@ -102,6 +118,22 @@ def run_sequence(seq, width: int, height: int, source: str) -> dict:
                 break
         out["topple_recovery_s"] = recovered
     return out
+
+
+def topple_end_index(poses: np.ndarray, rate_hz: float, fast_deg_s: float = 90.0, still_deg_s: float = 10.0):
+    """Frame where a topple (or a fall back) ends: after the last frame tilting faster than
+    fast_deg_s (the body's vertical direction changing, not yaw), the first frame tilting
+    slower than still_deg_s; None without a fast tilt."""
+    up = poses[:, 2, :3]  # world z in body coordinates
+    cos = np.clip(np.sum(up[:-1] * up[1:], axis=1), -1.0, 1.0)
+    speed = np.degrees(np.arccos(cos)) * rate_hz
+    fast = np.flatnonzero(speed > fast_deg_s)
+    if len(fast) == 0:
+        return None
+    for k in range(fast[-1] + 1, len(speed)):
+        if speed[k] < still_deg_s:
+            return k + 1
+    return None
 
 
 def run_initialisation(shape: ObjectShape, trials: int, width: int, height: int, source: str, seed: int) -> dict:
@@ -150,11 +182,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--placements", type=int, default=None, help="initialisation trials (default 50, quick 10)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--sim-pushes", type=int, default=None, help="physics pushes of sim_bridge to add (default 4, quick 2)"
+    )
     args = parser.parse_args(argv or [])
     cv2.setNumThreads(1)
     placements = args.placements or (10 if args.quick else 50)
     per_seq = {}
-    for seq in standard_sequences(quick=args.quick):
+    sequences = standard_sequences(quick=args.quick)
+    pushes = args.sim_pushes if args.sim_pushes is not None else (2 if args.quick else 4)
+    if pushes > 0 and args.source != "pybullet" and sim_bridge_available():
+        sequences += sim_push_sequences(pushes, seed=args.seed, scenario="mixed")
+    for seq in sequences:
         res = run_sequence(seq, args.width, args.height, args.source)
         per_seq[seq.name] = res
         print(
@@ -183,8 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"initialisation (box): {box_init}", flush=True)
     topple = [r.get("topple_recovery_s") for r in per_seq.values() if "topple_recovery_s" in r]
-    from object_tracker.scenes import sim_bridge_available
-
+    wall = np.concatenate([r["_wall"] for r in per_seq.values()])
+    rot_identity = float(np.mean([r["rot_err_deg_mean_without_symmetry"] for r in per_seq.values()]))
     source = args.source if args.source != "auto" else ("sim" if sim_bridge_available() else "pybullet")
     pos_mean = float(np.nanmean(pos))
     summary = {
@@ -202,7 +241,10 @@ def main(argv: list[str] | None = None) -> int:
         "init_success_rate": init["success_rate"],
         "init_success_rate_box": box_init["success_rate"],
         "init_ms_median": round(init["ms_median"], 1),
-        "topple_recovery_s": topple[0] if topple else None,
+        "wall_ms_per_frame_median": round(float(np.median(wall)), 2),
+        "topple_recovery_s": (None if None in topple else max(topple)) if topple else None,
+        "topples": len(topple),
+        "rot_err_deg_mean_without_symmetry": round(rot_identity, 3),
         "baseline_static_pos_err_mm_mean": round(static, 3),
         "pos_err_ratio_to_static": round(pos_mean / static, 4) if static > 0 else None,
         "rotation_symmetry": "min over body symmetries S (same S for position): polyflap flange swap "

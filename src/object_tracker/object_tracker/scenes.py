@@ -451,3 +451,35 @@ def make_renderer(shape: ObjectShape, width: int = 640, height: int = 480, sourc
     if source == "sim" or (source == "auto" and sim_bridge_available()):
         return SimBridgeSceneRenderer(shape, width, height)
     return TableSceneRenderer(shape, width, height)
+
+
+def sim_push_sequences(
+    count: int, seed: int = 0, scenario: str = "mixed", shape: ObjectShape | None = None
+) -> list[RenderedSequence]:
+    """Real pushes of the cell's simulator (sim_bridge.pushes: sampled like `pushcell sim pushes`,
+    simulated with pybullet physics at 15 Hz), as ground-truth sequences for rendering. The
+    still seconds before and after the finger moves are trimmed to half a second each."""
+    from pushcell_common.rigid_body import pose_vector_to_matrix
+    from sim_bridge.pushes import sample_trial, simulate_push
+    from sim_bridge.scenarios import get_scenario
+    from sim_bridge.world import CellWorld
+
+    base = shape or ObjectShape.standard_polyflap()
+    out = []
+    with CellWorld() as world:
+        for index in range(count):
+            spec = sample_trial(get_scenario(scenario), base, seed, index)
+            result = simulate_push(world, spec.shape, spec.object_pose, spec.plan)
+            rate = spec.plan.rate_hz
+            first = max(0, int((spec.plan.move_start - 0.5) * rate))
+            last = min(len(result.object_poses), int((spec.plan.move_end + 0.5) * rate) + 1)
+            out.append(
+                RenderedSequence(
+                    f"sim_push_{scenario}_{index}",
+                    spec.shape,
+                    pose_vector_to_matrix(result.object_poses[first:last]),
+                    pose_vector_to_matrix(result.finger_poses[first:last]),
+                    rate,
+                )
+            )
+    return out

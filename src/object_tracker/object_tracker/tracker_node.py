@@ -95,7 +95,9 @@ class TrackerNode(Node):
         self.conf_pub = self.create_publisher(Float64, "/object/confidence", 10)
         self.create_subscription(ObjectShapeMsg, "/object/shape", self.on_shape, latched)
         self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, qos_profile_sensor_data)
-        self.create_subscription(Image, "/camera/image_raw", self.on_image, qos_profile_sensor_data)
+        # Only the newest image: a slow frame (a re-detection) must not queue stale ones.
+        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.create_subscription(Image, "/camera/image_raw", self.on_image, latest)
         self.create_service(InitTracker, "/tracker/initialize", self.on_initialize)
         self.get_logger().info("tracker_node ready")
 
