@@ -45,12 +45,26 @@ def aggregate(results: list[dict]) -> dict[int, dict[str, dict[int, dict[str, An
             out.setdefault(res["experiment"], {})
             .setdefault(res["method"], {})
             .setdefault(
-                res["size"], {"e_av": [], "e_f": [], "errors": [], "fit_s": 0.0, "predict_s": 0.0, "finger_gap_m": []}
+                res["size"],
+                {
+                    "e_av": [],
+                    "e_f": [],
+                    "m_av": [],
+                    "m_f": [],
+                    "range": [],
+                    "errors": [],
+                    "fit_s": 0.0,
+                    "predict_s": 0.0,
+                    "finger_gap_m": [],
+                },
             )
         )
         cell["e_av"] += [t["E_av"] for t in res["per_trial"]]
         cell["e_f"] += [t["E_f"] for t in res["per_trial"]]
         cell["finger_gap_m"] += [t["finger_gap_m"] for t in res["per_trial"] if "finger_gap_m" in t]
+        cell["m_av"] += [t["E_av_m"] for t in res["per_trial"] if "E_av_m" in t]
+        cell["m_f"] += [t["E_f_m"] for t in res["per_trial"] if "E_f_m" in t]
+        cell["range"] += [t["range_m"] for t in res["per_trial"] if "range_m" in t]
         cell["fit_s"] += res["fit_s"]
         cell["predict_s"] += res["predict_s"]
         if res["error"]:
@@ -62,6 +76,9 @@ def aggregate(results: list[dict]) -> dict[int, dict[str, dict[int, dict[str, An
                 sizes[size] = {
                     "E_av": _stats(cell.pop("e_av")),
                     "E_f": _stats(cell.pop("e_f")),
+                    "E_av_m": _stats(cell.pop("m_av")),
+                    "E_f_m": _stats(cell.pop("m_f")),
+                    "final_range_m": _stats(cell.pop("range")),
                     **cell,
                     **({"finger_gap_max_m": float(max(gaps))} if gaps else {}),
                 }
@@ -93,6 +110,13 @@ def table_rows(summary: dict, methods_run: dict[int, list[str]]) -> list[dict[st
                     "_size": max(sizes) if sizes else 0,
                     "_errors": cell["errors"] if cell else ["not run"],
                     "_sem": (cell["E_av"]["sem"], cell["E_f"]["sem"]) if cell else (math.nan, math.nan),
+                    "_metres": (
+                        cell.get("E_av_m", {}).get("mean", math.nan),
+                        cell.get("E_f_m", {}).get("mean", math.nan),
+                        cell.get("final_range_m", {}).get("mean", math.nan),
+                    )
+                    if cell
+                    else (math.nan, math.nan, math.nan),
                 }
             )
     return rows
@@ -115,8 +139,8 @@ def write_table(out: Path, rows: list[dict[str, Any]], notes: dict[int, list[str
             )
     lines = [
         "| Experiment | Method | Thesis label | E_av | E_f | thesis E_av | thesis E_f "
-        "| training trials | test trials |",
-        "| :--- | :--- | :--- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| training trials | test trials | mean E_t (m) | E_T (m) | R_T (m) |",
+        "| :--- | :--- | :--- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in rows:
         e_av = _fmt(r["E_av"]) + (f" ± {r['_sem'][0]:.4f}" if r["_n"] > 1 else "")
@@ -125,9 +149,16 @@ def write_table(out: Path, rows: list[dict[str, Any]], notes: dict[int, list[str
             e_av, e_f = "failed", "failed"
         lines.append(
             f"| {r['experiment']} | `{r['method']}` | {METHODS[r['method']].label} | {e_av} | {e_f} | "
-            f"{_fmt(r['thesis_E_av'])} | {_fmt(r['thesis_E_f'])} | {r['_size']} | {r['_n']} |"
+            f"{_fmt(r['thesis_E_av'])} | {_fmt(r['thesis_E_f'])} | {r['_size']} | {r['_n']} | "
+            + " | ".join(_fmt(v) for v in r["_metres"])
+            + " |"
         )
-    lines += ["", "E_av, E_f: mean ± standard error over the test trials of all folds (Eqs. 5.27, 5.28).", ""]
+    lines += [
+        "",
+        "E_av, E_f: mean ± standard error over the test trials of all folds (Eqs. 5.27, 5.28). mean E_t, E_T: the "
+        "same errors unnormalised, in metres; R_T: the object's average range at the end of the push (Eq. 5.26).",
+        "",
+    ]
     for exp_id in sorted({r["experiment"] for r in rows}):
         exp = EXPERIMENTS[exp_id]
         lines.append(f"- **Experiment {exp_id}**: {exp.title}.")

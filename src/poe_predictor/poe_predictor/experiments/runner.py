@@ -186,7 +186,14 @@ def run_unit(unit: Unit) -> dict[str, Any]:
                 predicted = np.asarray(prediction.object_poses, dtype=float)
                 finger_gap = None
             errs = trajectory_errors(trial.object_poses, predicted, trial.shape, num_points=unit.num_points, seed=0)
-            row = {"name": trial.name, "E_av": float(errs["E_av"]), "E_f": float(errs["E_f"])}
+            row = {
+                "name": trial.name,
+                "E_av": float(errs["E_av"]),
+                "E_f": float(errs["E_f"]),
+                "E_av_m": float(errs["E_av_m"]),
+                "E_f_m": float(errs["E_f_m"]),
+                "range_m": float(errs["R_t"][-1]),
+            }
             if finger_gap is not None:
                 row["finger_gap_m"] = finger_gap
             result["per_trial"].append(row)
