@@ -158,11 +158,13 @@ class CellSupervisor:
 
 
 def random_object_pose(shape: ObjectShape, rng: np.random.Generator) -> np.ndarray:
-    """A resting pose (7-vector) on the bottom flange near (0, 0.35) with a yaw that faces the
-    upright flange's front towards the arm (within +-45 deg), so that the push is reachable."""
-    rest = shape.stable_resting_poses()[0]
-    yaw = rng.uniform(-math.pi / 4, math.pi / 4)
-    placed = make_transform(so3_exp([0.0, 0.0, yaw]), [rng.uniform(-0.03, 0.03), rng.uniform(0.33, 0.37), 0.0]) @ rest
+    """A resting pose (7-vector) on the bottom flange in front of the arm, its front face turned
+    towards the arm's base within +-10 deg, so that the radial push is reachable (see push_geometry)."""
+    # On the bottom flange: the resting pose whose body z axis points up.
+    rest = max(shape.stable_resting_poses(), key=lambda pose: pose[2, 2])
+    x, y = rng.uniform(-0.02, 0.02), rng.uniform(0.36, 0.375)
+    yaw = math.atan2(-x, y) + math.radians(rng.uniform(-10.0, 10.0))
+    placed = make_transform(so3_exp([0.0, 0.0, yaw]), [x, y, 0.0]) @ rest
     return matrix_to_pose_vector(placed)
 
 
@@ -175,6 +177,9 @@ def align(stamps: np.ndarray, poses: np.ndarray, targets: np.ndarray) -> np.ndar
 
 
 def run_push(client, index: int, shape: ObjectShape, rng: np.random.Generator, out_dir: Path, supervisor) -> dict:
+    from geometry_msgs.msg import Vector3
+
+    from pushcell_bringup.cell_client import CellError
     from pushcell_bringup.pictures import draw_overlay, image_to_bgr, save_top_down
     from pushcell_bringup.push_geometry import front_push
 
@@ -182,33 +187,57 @@ def run_push(client, index: int, shape: ObjectShape, rng: np.random.Generator, o
     place = random_object_pose(shape, rng)
     client.call("/sim/spawn_object", types["SpawnObject"].Request(shape=shape.to_msg(), pose=vector_to_pose_msg(place)))
     client.shape_pub.publish(shape.to_msg())
-    client.sleep_sim(1.0)
+    spawned_ns = client.sim_time_ns
+    # Wait for camera frames of the new scene (rendered after the object settled).
+    client.wait_for(
+        lambda: (client.images() or [(0, None)])[-1][0] > spawned_ns + 500_000_000,
+        60.0,
+        "a camera frame of the new scene",
+    )
+    client.sleep_sim(0.3)
     supervisor.check()
     # Find the object with the camera (no pose given).
-    init = client.call("/tracker/initialize", types["InitTracker"].Request(use_pose=False), timeout_s=90.0)
+    deadline = time.monotonic() + 30.0
+    while True:  # the tracker may not have a camera frame of the new scene yet
+        try:
+            init = client.call("/tracker/initialize", types["InitTracker"].Request(use_pose=False), timeout_s=90.0)
+            break
+        except CellError as exc:
+            if time.monotonic() > deadline:
+                raise
+            print(f"      tracker not ready ({exc}); retrying", flush=True)
+            client.sleep_sim(1.0)
     found = pose_msg_to_vector(init.pose)
     init_err_mm = float(np.linalg.norm(found[:3] - place[:3]) * 1000)
+    init_err_deg = float(np.degrees(quat_angle(found[3:], place[3:])))
     print(
-        f"      tracker found the object {init_err_mm:.1f} mm from where it was placed "
+        f"      tracker found the object {init_err_mm:.1f} mm / {init_err_deg:.1f} deg from where it was placed "
         f"(confidence {init.confidence:.2f})",
         flush=True,
     )
-    # Plan the push from what the camera saw.
-    push = front_push(shape, found, rng)
-    direction = (
-        types["PlanPush"].Request().direction.__class__(x=float(push.direction[0]), y=float(push.direction[1]), z=0.0)
-    )
-    plan = client.call(
-        "/planner/plan_push",
-        types["PlanPush"].Request(
+    # Plan the push from what the camera saw; where the arm cannot reach, try another contact.
+    plan = None
+    for attempt in range(1, 6):
+        push = front_push(shape, found, rng)
+        direction = Vector3(x=float(push.direction[0]), y=float(push.direction[1]), z=0.0)
+        request = types["PlanPush"].Request(
             start_pose=matrix_to_pose_msg(push.start_pose),
             direction=direction,
             length=push.length,
             duration=push.duration,
             execute=False,
-        ),
-        timeout_s=120.0,
-    )
+        )
+        try:
+            plan = client.call("/planner/plan_push", request, timeout_s=120.0)
+            break
+        except CellError as exc:
+            start = push.start_pose[:3, 3]
+            print(
+                f"      attempt {attempt}: push from ({start[0]:.3f}, {start[1]:.3f}, {start[2]:.3f}) refused: {exc}",
+                flush=True,
+            )
+    if plan is None:
+        raise DemoError("the planner found no reachable push for this placement")
     points = plan.trajectory.points
     push_start_s = (
         points[plan.push_start_index].time_from_start.sec + points[plan.push_start_index].time_from_start.nanosec * 1e-9
@@ -260,6 +289,7 @@ def run_push(client, index: int, shape: ObjectShape, rng: np.random.Generator, o
         "placed_pose": place.tolist(),
         "found_pose": found.tolist(),
         "init_error_mm": init_err_mm,
+        "init_error_deg": init_err_deg,
         "push_start": push.start_pose[:3, 3].tolist(),
         "push_direction": push.direction.tolist(),
         "object_moved_cm": moved_cm,

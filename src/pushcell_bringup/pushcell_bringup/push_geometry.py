@@ -3,7 +3,11 @@
 Mirrors the sim's `front_orthogonal` scenario (sim_bridge/scenarios.py, which the demo learns
 from) from the outside: the finger meets the upright flange's hinge-side face, at a random height
 and lateral offset, and moves about 25 cm along the face's inward normal, its rod raised behind
-the sphere. Only the object's (tracked) pose and shape are used, as on a real robot.
+the sphere. The 5-axis Katana holds its finger in the vertical plane through its base axis, so
+the demo places objects with the front face towards the arm and pushes radially outwards. With
+the planner's fixed finger tilt along a push, about 12-14 cm is what the arm reaches from
+0.31 m out (longer pushes would need the tilt to change along the line). Only the object's (tracked) pose and shape
+are used, as on a real robot.
 """
 
 from __future__ import annotations
@@ -34,11 +38,11 @@ def front_push(
     object_pose: Array,
     rng: np.random.Generator,
     *,
-    length: float = 0.25,
-    duration: float = 8.0,
-    approach: float = 0.04,
-    elevation_deg: float = 60.0,
-    height_fraction: tuple[float, float] = (0.2, 0.6),
+    length: float = 0.12,
+    duration: float = 6.0,
+    approach: float = 0.03,
+    elevation_deg: float = 55.0,
+    height_fraction: tuple[float, float] = (0.2, 0.45),
     lateral_fraction: tuple[float, float] = (-0.4, 0.4),
     spread_deg: float = 8.0,
 ) -> PushRequest:
