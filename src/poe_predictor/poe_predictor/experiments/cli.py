@@ -22,6 +22,7 @@ from poe_predictor.experiments import plots, report, runner, trials
 from poe_predictor.experiments.definitions import DEFAULT_FOLDS, EXPERIMENTS, FIGURES, METHODS, experiment_ids
 
 QUICK_FOLDS = 2
+GENERAL_METHODS = ("global", "poe", "poe_local", "lwpr", "knn", "physics")  # meaningful in every experiment
 
 
 def _commit() -> str:
@@ -48,10 +49,14 @@ def _settings(exp_id: int, args: argparse.Namespace) -> dict:
         n_train, n_test = exp.trials, (args.test_trials or exp.test_trials)
     if exp.test is not None:
         n_test = max(n_test, folds)
-    methods = list(args.methods) if args.methods else list(exp.quick_methods if args.quick else exp.methods)
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ValueError(f"--methods: unknown {unknown} (expected some of {', '.join(METHODS)})")
+    if args.methods:
+        unknown = [m for m in args.methods if m not in METHODS]
+        if unknown:
+            raise ValueError(f"--methods: unknown {unknown} (expected some of {', '.join(METHODS)})")
+        # Experiment-specific methods (sim_nominal, the parameter variants, ...) only where the table has them.
+        methods = [m for m in args.methods if m in exp.methods or m in GENERAL_METHODS]
+    else:
+        methods = list(exp.quick_methods if args.quick else exp.methods)
     return {"folds": folds, "train_trials": n_train, "test_trials": n_test, "methods": methods}
 
 
@@ -76,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
         train_count = s["train_trials"]
         if "sim_nominal" in s["methods"] and exp.test is not None:
             train_count = max(train_count, s["test_trials"])
+        if not s["methods"]:
+            log(f"experiment {exp_id}: none of --methods applies, skipped")
+            continue
         log(f"experiment {exp_id}: {exp.title}")
         train_dir = trials.ensure_pool(exp.train, train_count, cache, jobs, log)
         if exp.test is None:
