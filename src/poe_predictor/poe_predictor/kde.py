@@ -77,8 +77,9 @@ class WeightedSamples:
 
     def log_density(self, z: Array) -> Array:
         """log p(Z|Y) (Eq. 5.24, normalised) at points z (N, L)."""
-        q = np.atleast_2d(np.asarray(z, float))
-        d2 = (((q[:, None, :] - self.z[None, :, :]) / self.bandwidths) ** 2).sum(-1)
+        q = np.atleast_2d(np.asarray(z, float)) / self.bandwidths
+        s = self.z / self.bandwidths
+        d2 = np.maximum((q**2).sum(-1)[:, None] - 2.0 * q @ s.T + (s**2).sum(-1)[None, :], 0.0)
         a = -0.5 * d2 + self.log_weights
         m = a.max(axis=1, keepdims=True)
         return m[:, 0] + np.log(np.exp(a - m).sum(axis=1)) + self.log_norm

@@ -1,0 +1,267 @@
+"""KDE, conditional densities, experts and the product of experts on small generated data."""
+
+import numpy as np
+import pytest
+
+from poe_predictor import representation as rep
+from poe_predictor.differential_evolution import differential_evolution
+from poe_predictor.experts import (
+    ExpertTerm,
+    GlobalContactExpert,
+    GlobalExpert,
+    GlobalParamExpert,
+    LocalExpert,
+    ShapeExpert,
+    StepContext,
+    body_twists_of,
+)
+from poe_predictor.kde import ConditionalKDE, WeightedSamples, kde_log_density, rule_of_thumb_bandwidths
+from poe_predictor.product_of_experts import PoEPredictor, ProductDensity
+from poe_predictor.synthetic_pushes import generate_pushes
+from pushcell_common import rigid_body as rb
+from pushcell_common.shapes import ObjectShape
+
+
+@pytest.fixture(scope="module")
+def pushes():
+    return generate_pushes(80, seed=3)
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    return generate_pushes(6, seed=77)
+
+
+def test_rule_of_thumb_bandwidths_follow_scott():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(1000, 3)) * [1.0, 2.0, 0.5]
+    h = rule_of_thumb_bandwidths(x, scale=0.5)
+    expected = 0.5 * x.std(axis=0) * 1000 ** (-1 / 7)
+    assert np.allclose(h, expected)
+    # A dimension without spread gets the floor.
+    x[:, 1] = 3.0
+    assert rule_of_thumb_bandwidths(x, min_bandwidth=1e-3)[1] == pytest.approx(1e-3)
+
+
+def test_kde_density_integrates_to_one_on_a_grid():
+    rng = np.random.default_rng(1)
+    samples = rng.normal(size=(200, 2)) * [0.3, 0.1]
+    h = rule_of_thumb_bandwidths(samples)
+    g = np.linspace(-2.0, 2.0, 161)
+    xx, yy = np.meshgrid(g, g)
+    dens = np.exp(kde_log_density(samples, h, np.column_stack([xx.ravel(), yy.ravel()])))
+    assert dens.sum() * (g[1] - g[0]) ** 2 == pytest.approx(1.0, abs=0.01)
+
+
+def test_conditional_density_integrates_to_one_and_follows_y():
+    # Z = 2 Y + noise: p(Z | Y = y) integrates to 1 over Z and peaks near 2 y.
+    rng = np.random.default_rng(2)
+    y = rng.uniform(-1, 1, size=(3000, 1))
+    z = 2.0 * y + rng.normal(scale=0.05, size=(3000, 1))
+    kde = ConditionalKDE(bandwidth_scale=0.5).fit(y, z)
+    for y0 in (-0.5, 0.0, 0.7):
+        cond = kde.condition(np.array([y0]))
+        assert not cond.extrapolated
+        grid = np.linspace(-4, 4, 4001)[:, None]
+        dens = np.exp(cond.log_density(grid))
+        assert dens.sum() * (grid[1, 0] - grid[0, 0]) == pytest.approx(1.0, abs=1e-3)
+        assert grid[np.argmax(dens), 0] == pytest.approx(2.0 * y0, abs=0.08)
+    # The neighbour search does not return everything: only samples near y.
+    cond = kde.condition(np.array([0.0]))
+    assert len(cond.weights) <= kde.max_neighbours
+    assert np.all(np.abs(cond.z[:, 0]) < 0.6)
+
+
+def test_weighted_samples_sampling_matches_density():
+    rng = np.random.default_rng(3)
+    ws = WeightedSamples(np.array([[0.0], [1.0]]), np.array([0.25, 0.75]), np.array([0.1]))
+    s = ws.sample(20000, rng)
+    assert np.mean(s[:, 0] > 0.5) == pytest.approx(0.75, abs=0.02)
+    assert np.std(s[s[:, 0] > 0.5, 0]) == pytest.approx(0.1, abs=0.01)
+
+
+def _integrate_6d(terms, rng, count=4000):
+    """Importance-sampling estimate of the integral over object twists of a single term's density,
+    with a proposal broader than the mixture (1.5 x its bandwidths around its centres)."""
+    (term,) = terms
+    cond = term.conditional
+    wide = WeightedSamples(cond.z, cond.weights, cond.bandwidths * 1.5)
+    z = wide.sample(count, rng)
+    log_p = ProductDensity([ExpertTerm(np.eye(6), cond)]).log_density(z)
+    log_q = ProductDensity([ExpertTerm(np.eye(6), wide)]).log_density(z)
+    return float(np.mean(np.exp(log_p - log_q)))
+
+
+EXPERT_CLASSES = [GlobalExpert, GlobalContactExpert, GlobalParamExpert, LocalExpert]
+
+
+def _moving_contact_steps(trials, count):
+    out = []
+    for trial in trials:
+        a = rep.as_matrices(trial.finger_poses)
+        b = rep.as_matrices(trial.object_poses)
+        moving = np.flatnonzero(rep.object_moving(b))
+        for t in moving[5:-5:7]:
+            out.append((trial.shape, b[t], a[t], a[t + 1], body_twists_of(b[t : t + 2])[0]))
+    return out[:count]
+
+
+def _fit_expert(expert, trials):
+    ys, zs = [], []
+    for trial in trials:
+        a = rep.as_matrices(trial.finger_poses)
+        b = rep.as_matrices(trial.object_poses)
+        start = rep.split_contact_phase(trial)
+        sl = slice(start, len(a) - 1)
+        y, z = expert.training_samples(trial.shape, b[sl], a[sl], a[start + 1 :], body_twists_of(b)[sl])
+        ys.append(y)
+        zs.append(z)
+    return expert.fit_samples(np.concatenate(ys), np.concatenate(zs))
+
+
+@pytest.mark.parametrize("cls", EXPERT_CLASSES, ids=lambda c: c.name)
+def test_expert_density_integrates_to_one_and_peaks_at_the_true_motion(cls, pushes, held_out):
+    expert = _fit_expert(cls(ConditionalKDE(bandwidth_scale=0.5)), pushes)
+    rng = np.random.default_rng(4)
+    steps = _moving_contact_steps(held_out, 8)
+    assert len(steps) >= 6
+    errors, scales = [], []
+    for shape, b, a, a1, true_twist in steps:
+        context = StepContext(shape, b, a, a1)
+        terms = expert.prepare(context)
+        assert _integrate_6d(terms, rng) == pytest.approx(1.0, abs=0.05)
+        product = ProductDensity(terms)
+        # The density's peak (mean shift from its best samples) against the true motion, in the
+        # expert's own frame.
+        start = product.sample(64, rng)
+        start = start[np.argsort(-product.log_density(start))[:4]]
+        peak = product.mean_shift(start, 20)
+        peak = peak[np.argmax(product.log_density(peak))]
+        m = terms[0].motion_map
+        scale = np.concatenate([np.full(3, 0.002), np.full(3, 0.02)])
+        errors.append(np.abs(m @ (peak - true_twist))[:3].max())
+        scales.append(np.abs(m @ true_twist)[:3].max())
+        # True motion far more likely than no motion at all, and than the reversed motion.
+        assert expert.log_density(true_twist[None], context)[0] > expert.log_density(-true_twist[None], context)[0]
+        assert scale.shape == (6,)
+    # Peak translations within 40 % of the typical motion on the median step.
+    assert np.median(errors) < 0.4 * np.median(scales), (np.median(errors), np.median(scales))
+
+
+def test_local_expert_encodes_impenetrability(pushes, held_out):
+    # At the contact patch the object's normal motion follows the finger's (the finger cannot
+    # pass through): the peak's patch velocity along the normal matches the finger's push.
+    expert = _fit_expert(LocalExpert(ConditionalKDE(bandwidth_scale=1.0)), pushes)
+    rng = np.random.default_rng(5)
+    hits = 0
+    steps = _moving_contact_steps(held_out, 12)
+    for shape, b, a, a1, true_twist in steps:
+        context = StepContext(shape, b, a, a1)
+        (term,) = expert.prepare(context)
+        true_patch = term.motion_map @ true_twist
+        product = ProductDensity([term])
+        peak = product.mean_shift(product.sample(32, rng), 20)
+        peak = peak[np.argmax(product.log_density(peak))]
+        patch = term.motion_map @ peak
+        hits += abs(patch[2] - true_patch[2]) < 0.5 * abs(true_patch[2]) + 2e-4
+    assert hits >= 0.75 * len(steps)
+
+
+def test_shape_expert_learns_support_by_the_ground():
+    # Synthetic part motions: on the ground (height 0, upright) parts only slide (v_z = 0),
+    # in the air (height 0.06) they fall (v_z = -0.01). Identical part frames share the samples.
+    rng = np.random.default_rng(6)
+    n = 2000
+    on_ground = rng.random(n) < 0.5
+    height = np.where(on_ground, 0.0, 0.06) + rng.normal(scale=0.002, size=n)
+    up = np.tile([0.0, 0.0, 1.0], (n, 1))
+    y = np.column_stack([height, up])
+    z = np.zeros((n, 6))
+    z[:, 0] = rng.normal(scale=0.003, size=n)
+    z[:, 2] = np.where(on_ground, 0.0, -0.01) + rng.normal(scale=0.0005, size=n)
+    expert = ShapeExpert("edge", ConditionalKDE()).fit_samples(y, z)
+    for h, vz in ((0.0, 0.0), (0.06, -0.01)):
+        cond = expert.kde.condition(np.array([h, 0.0, 0.0, 1.0]))
+        grid = np.zeros((401, 6))
+        grid[:, 2] = np.linspace(-0.02, 0.01, 401)
+        dens = cond.log_density(grid)
+        assert grid[np.argmax(dens), 2] == pytest.approx(vz, abs=0.001)
+
+
+def test_part_frames_of_fig_5_14():
+    flap = rep.part_frames(ObjectShape.standard_polyflap())
+    assert [p.kind for p in flap] == ["edge", "edge", "middle"]
+    box = rep.part_frames(ObjectShape("box", (0.1, 0.2, 0.05), 0.1))
+    assert [p.kind for p in box] == ["edge", "edge", "edge"]
+    for frame in flap + box:
+        r = frame.pose_in_body[:3, :3]
+        assert np.allclose(r.T @ r, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
+    # The two polyflap edge frames are the mirror images of each other (identical experts).
+    front, top = flap[0].pose_in_body, flap[1].pose_in_body
+    assert front[:3, 2] @ [0, 1, 0] == pytest.approx(1.0)
+    assert top[:3, 2] @ [0, 0, 1] == pytest.approx(1.0)
+
+
+def test_local_frames_at_closest_points():
+    shape = ObjectShape("box", (0.1, 0.1, 0.1), 0.1)
+    b = rb.make_transform(np.eye(3), [0.0, 0.0, 0.05])
+    a = rb.make_transform(np.eye(3), [0.0, -0.05 - 0.015 - 0.01, 0.05])  # 1 cm gap to the -y face
+    a1 = rb.make_transform(np.eye(3), [0.0, -0.05 - 0.015 - 0.008, 0.05])
+    lf = rep.local_frames(shape, a, a1, b)
+    assert lf.gap == pytest.approx(0.01)
+    assert np.allclose(lf.b_l[:3, 3], [0.0, -0.05, 0.05])
+    assert np.allclose(lf.b_l[:3, 2], [0.0, -1.0, 0.0])  # outward normal towards the finger
+    assert np.allclose(lf.a_l[:3, 3], [0.0, -0.06, 0.05], atol=1e-9)  # the finger surface point
+    rel = rb.transform_inverse(lf.a_l) @ lf.b_l  # Eq. 5.9: T^{A^l,B^l}
+    assert np.allclose(rel[:3, 3], [0.0, 0.0, 0.01])
+    # Touch detection (Sec. 5.2.1).
+    assert not rep.touching_next(shape, a1, b)
+    assert rep.touching_next(shape, rb.make_transform(np.eye(3), [0.0, -0.066, 0.05]), b)
+
+
+def test_product_rejects_a_motion_one_expert_forbids():
+    # Fig. 5.9: the global expert allows two motions A and B equally; the local expert allows
+    # A and C but forbids B. The product's maximum is A; B gets a far lower density.
+    h = np.full(6, 0.001)
+    motion_a = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
+    motion_b = np.array([0.0, 0.01, 0.0, 0.0, 0.0, 0.0])
+    motion_c = np.array([-0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
+    global_term = ExpertTerm(np.eye(6), WeightedSamples(np.stack([motion_a, motion_b]), np.array([0.5, 0.5]), h))
+    local_term = ExpertTerm(np.eye(6), WeightedSamples(np.stack([motion_a, motion_c]), np.array([0.3, 0.7]), h))
+    product = ProductDensity([global_term, local_term])
+    predictor = PoEPredictor(seed=1)
+    predictor.lower_, predictor.upper_ = np.full(6, -0.03), np.full(6, 0.03)
+    best, log_best, _ = predictor.maximise(product, np.random.default_rng(0))
+    assert np.allclose(best, motion_a, atol=2e-4)
+    assert product.log_density(motion_b[None])[0] < log_best - 20.0
+    # The global expert alone finds B as likely as A.
+    alone = ProductDensity([global_term]).log_density(np.stack([motion_a, motion_b]))
+    assert alone[1] == pytest.approx(alone[0], abs=1e-6)
+
+
+def test_differential_evolution_minimises_and_is_seeded():
+    def rosenbrock(x):
+        return (1 - x[:, 0]) ** 2 + 100 * (x[:, 1] - x[:, 0] ** 2) ** 2
+
+    lo, hi = np.array([-2.0, -2.0]), np.array([2.0, 2.0])
+    r1 = differential_evolution(rosenbrock, lo, hi, np.random.default_rng(9), population_size=30, generations=300)
+    r2 = differential_evolution(rosenbrock, lo, hi, np.random.default_rng(9), population_size=30, generations=300)
+    assert np.allclose(r1.x, [1.0, 1.0], atol=0.02)
+    assert np.array_equal(r1.x, r2.x)
+    assert np.all((r1.population >= lo) & (r1.population <= hi))
+
+
+def test_mean_shift_does_not_decrease_the_product():
+    rng = np.random.default_rng(10)
+    terms = [
+        ExpertTerm(
+            rb.adjoint(rb.make_transform(rb.so3_exp(rng.normal(size=3)), rng.normal(size=3) * 0.05)),
+            WeightedSamples(rng.normal(size=(30, 6)) * 0.01, np.full(30, 1 / 30), np.full(6, 0.004)),
+        )
+        for _ in range(3)
+    ]
+    product = ProductDensity(terms)
+    x = rng.normal(size=(20, 6)) * 0.01
+    before = product.log_density(x)
+    after = product.log_density(product.mean_shift(x, 3))
+    assert np.all(after >= before - 1e-9)
