@@ -72,8 +72,8 @@ def qos_for(topic: str, depth: int = 1000) -> Any:
 class Recorder:
     """Subscribes to topics (all, or the ones named) and writes every message to an MCAP bag."""
 
-    def __init__(self, node: Any, out: Path, topics: list[str]) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+    def __init__(self, node: Any, out: Path, topics: list[str], compress: bool = False) -> None:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         from pushcell_common.trial_bag import typestore
 
@@ -83,6 +83,8 @@ class Recorder:
         self.wanted = topics
         self.store = typestore()
         self.writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compress:  # rosbag2's per-message zstd compression (metadata says so; readers undo it)
+            self.writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
         self.writer.open()
         self.queue: queue.Queue = queue.Queue()
         self.subscriptions: dict[str, Any] = {}
@@ -136,7 +138,7 @@ class Recorder:
         return dict(self.counts)
 
 
-def record(out: Path, topics: list[str], duration: float | None) -> int:
+def record(out: Path, topics: list[str], duration: float | None, compress: bool = False) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -144,7 +146,7 @@ def record(out: Path, topics: list[str], duration: float | None) -> int:
     rclpy.init()
     node = rclpy.create_node("pushcell_record")
     try:
-        recorder = Recorder(node, out, topics)
+        recorder = Recorder(node, out, topics, compress)
     except BagError as exc:
         print(f"pushcell record: error: {exc}", file=sys.stderr)
         node.destroy_node()
@@ -271,12 +273,31 @@ def _parse_records(buf: memoryview, schemas: dict, channels: dict, messages: lis
             return
 
 
+def _message_decompressor(bag: Path):
+    """zstd decompression of each message when the bag's metadata says 'message' compression."""
+    metadata = bag / "metadata.yaml"
+    if not metadata.is_file():
+        return None
+    import yaml
+
+    info = (yaml.safe_load(metadata.read_text()) or {}).get("rosbag2_bagfile_information", {})
+    if info.get("compression_mode", "").lower() != "message":
+        return None
+    if info.get("compression_format", "").lower() != "zstd":
+        raise BagError(f"{bag}: unsupported message compression {info.get('compression_format')!r}")
+    import zstandard
+
+    decompressor = zstandard.ZstdDecompressor()
+    return lambda data: decompressor.decompress(data, max_output_size=1 << 28)
+
+
 def read_bag_records(bag: Path) -> tuple[dict[int, tuple[str, str]], list[tuple[int, int, bytes]], str | None]:
     """(channels id -> (topic, type), messages (log_time, channel_id, data) by time, where reading stopped or None)."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     messages: list[tuple[int, int, bytes]] = []
     stopped = None
+    decompress = _message_decompressor(bag)
     for path in _mcap_files(bag):
         data = memoryview(path.read_bytes())
         if bytes(data[:8]) != _MCAP_MAGIC:
@@ -288,6 +309,8 @@ def read_bag_records(bag: Path) -> tuple[dict[int, tuple[str, str]], list[tuple[
             stopped = f"{path.name}: file ends inside a record after {len(messages)} messages (last at {last})"
             break
     messages.sort(key=lambda m: m[0])
+    if decompress is not None:
+        messages = [(t, cid, decompress(data)) for t, cid, data in messages]
     return channels, messages, stopped
 
 
@@ -345,7 +368,7 @@ def replay(bag: Path, rate: float, topics: list[str], wait_s: float) -> int:
 
 
 def _handle_record(args: argparse.Namespace) -> int:
-    return record(Path(args.out), list(args.topics), args.duration)
+    return record(Path(args.out), list(args.topics), args.duration, args.compress)
 
 
 def _handle_replay(args: argparse.Namespace) -> int:
@@ -356,6 +379,7 @@ def register_record(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("record", help="record live topics to a rosbag2 (MCAP)")
     p.add_argument("--out", required=True, help="bag directory to create")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--compress", action="store_true", help="zstd-compress each message (rosbag2 'message' mode)")
     p.add_argument("topics", nargs="*", help="topics to record (default: all)")
     p.set_defaults(func=_handle_record)
 
