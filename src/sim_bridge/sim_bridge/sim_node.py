@@ -3,7 +3,8 @@
 Publishes /clock (simulated time), /camera/image_raw (rgb8) and /camera/camera_info, the camera
 pose /camera/pose (latched, world <- OpenCV camera frame), ground truth /sim/object_pose and
 /sim/finger_pose (PoseStamped, frame world; the object's ObjectShape body frame, finger frame A),
-/sim/object_shape (latched), /joint_states of the simulated arm and the firmware emulator's device
+/sim/object_shape (latched), /sim/joint_states of the simulated arm (ground truth; the
+arm's /joint_states come from the driver) and the firmware emulator's device
 path /sim/firmware_device (latched std_msgs/String; also printed as `DEVICE <path>`). Services
 /sim/reset (std_srvs/Trigger) and /sim/spawn_object (push_interfaces/srv/SpawnObject: a bad
 shape or pose is answered success=false naming the field). Runs in real time or as fast as
@@ -85,7 +86,7 @@ def make_node():
             self.object_pub = self.create_publisher(PoseStamped, "/sim/object_pose", 10)
             self.finger_pub = self.create_publisher(PoseStamped, "/sim/finger_pose", 10)
             self.shape_pub = self.create_publisher(ObjectShapeMsg, "/sim/object_shape", latched)
-            self.joint_pub = self.create_publisher(JointState, "/joint_states", 10)
+            self.joint_pub = self.create_publisher(JointState, "/sim/joint_states", 10)
             self.device_pub = self.create_publisher(String, "/sim/firmware_device", latched)
             self.create_service(Trigger, "/sim/reset", self.on_reset)
             self.create_service(SpawnObject, "/sim/spawn_object", self.on_spawn)

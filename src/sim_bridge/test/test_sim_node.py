@@ -19,7 +19,7 @@ TOPICS = [
     "/camera/camera_info",
     "/sim/object_pose",
     "/sim/finger_pose",
-    "/joint_states",
+    "/sim/joint_states",
     "/sim/firmware_device",
     "/camera/pose",
 ]
@@ -93,7 +93,7 @@ def test_sim_node_publishes_and_serves(ros_env):
             "/camera/camera_info": CameraInfo,
             "/sim/object_pose": PoseStamped,
             "/sim/finger_pose": PoseStamped,
-            "/joint_states": JointState,
+            "/sim/joint_states": JointState,
             "/sim/firmware_device": String,
             "/camera/pose": PoseStamped,
         }
@@ -113,7 +113,7 @@ def test_sim_node_publishes_and_serves(ros_env):
         info = got["/camera/camera_info"][-1]
         assert info.k[2] == 80.0 and info.k[5] == 59.0 and info.k[0] == info.k[4]
         assert got["/sim/firmware_device"][0].data == device
-        js = got["/joint_states"][-1]
+        js = got["/sim/joint_states"][-1]
         assert list(js.name) == [f"katana_joint{i}" for i in range(1, 6)] and len(js.position) == 5
         obj = got["/sim/object_pose"][-1]
         assert obj.header.frame_id == "world" and abs(obj.pose.position.y - 0.35) < 0.01
