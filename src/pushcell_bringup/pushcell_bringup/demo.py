@@ -157,6 +157,29 @@ class CellSupervisor:
         self.log.close()
 
 
+def with_overrides(launch_file: Path, overrides: list[str], out: Path) -> Path:
+    """The launch file with NODE.NAME=VALUE parameter overrides (a copy in out), or itself if none."""
+    if not overrides:
+        return launch_file
+    import yaml
+
+    data = yaml.safe_load(launch_file.read_text())
+    nodes = {entry.get("name"): entry for entry in data["nodes"]}
+    for item in overrides:
+        key, _, value = item.partition("=")
+        node, _, name = key.partition(".")
+        if node not in nodes or not name or not _:
+            raise DemoError(f"--param {item!r}: expected NODE.NAME=VALUE with NODE one of {sorted(nodes)}")
+        nodes[node].setdefault("parameters", {})[name] = yaml.safe_load(value)
+    for entry in data["nodes"]:  # relative files stay relative to the original launch file
+        entry["parameter_files"] = [
+            f if str(f).startswith("package://") else str((launch_file.parent / f).resolve())
+            for f in entry.get("parameter_files", [])
+        ]
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return out
+
+
 def random_object_pose(shape: ObjectShape, rng: np.random.Generator) -> np.ndarray:
     """A resting pose (7-vector) on the bottom flange in front of the arm, its front face turned
     towards the arm's base within +-10 deg, so that the radial push is reachable (see push_geometry)."""
@@ -176,7 +199,66 @@ def align(stamps: np.ndarray, poses: np.ndarray, targets: np.ndarray) -> np.ndar
     return poses[idx]
 
 
-def run_push(client, index: int, shape: ObjectShape, rng: np.random.Generator, out_dir: Path, supervisor) -> dict:
+RECORD_TOPICS = [
+    "/camera/image_raw",
+    "/camera/camera_info",
+    "/camera/pose",
+    "/object/shape",
+    "/object/pose",
+    "/object/confidence",
+    "/finger/pose",
+    "/sim/object_pose",
+    "/sim/finger_pose",
+    "/sim/joint_states",
+    "/joint_states",
+]
+
+
+class PushRecorder:
+    """`pushcell record` of the cell's topics during one push (for the replay tests' bags)."""
+
+    def __init__(self, out: Path) -> None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if out.exists():
+            import shutil
+
+            shutil.rmtree(out)
+        self.proc = subprocess.Popen(
+            ["pushcell", "record", "--compress", "--out", str(out), *RECORD_TOPICS],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        if "recording to" not in (self.proc.stdout.readline() or ""):
+            raise DemoError(f"pushcell record did not start for {out}")
+        time.sleep(1.0)  # let it discover and match the topics
+
+    def stop(self) -> str:
+        import signal
+
+        self.proc.send_signal(signal.SIGINT)
+        out, _ = self.proc.communicate(timeout=60)
+        return out
+
+
+def run_push(
+    client,
+    index: int,
+    shape: ObjectShape,
+    rng: np.random.Generator,
+    out_dir: Path,
+    supervisor,
+    record_dir: Path | None = None,
+) -> dict:
+    recorder = PushRecorder(record_dir / f"push_{index}") if record_dir is not None else None
+    try:
+        return _push(client, index, shape, rng, out_dir, supervisor)
+    finally:
+        if recorder is not None:
+            print("      " + recorder.stop().strip().replace("\n", "\n      "), flush=True)
+
+
+def _push(client, index: int, shape: ObjectShape, rng: np.random.Generator, out_dir: Path, supervisor) -> dict:
     from geometry_msgs.msg import Vector3
 
     from pushcell_bringup.cell_client import CellError
@@ -373,9 +455,12 @@ def run_demo(args: argparse.Namespace) -> int:
         ensure_localhost_discovery()
         os.environ.setdefault("ROS_DOMAIN_ID", str(claim_domain_id()))
 
+        record_dir = Path(args.record_dir) if args.record_dir else None
+        launch_file = with_overrides(Path(args.launch), args.param, out_dir / "cell_launch.yaml")
+
         def bring_up():
             nonlocal supervisor
-            supervisor = CellSupervisor(Path(args.launch), env, out_dir / "cell.log")
+            supervisor = CellSupervisor(launch_file, env, out_dir / "cell.log")
             supervisor.wait_healthy(180.0)
             return True
 
@@ -392,7 +477,8 @@ def run_demo(args: argparse.Namespace) -> int:
             rng = np.random.default_rng(args.seed)
             for k in range(1, args.pushes + 1):
                 record = part(
-                    f"push {k}/{args.pushes}", lambda k=k: run_push(client, k, shape, rng, out_dir, supervisor)
+                    f"push {k}/{args.pushes}",
+                    lambda k=k: run_push(client, k, shape, rng, out_dir, supervisor, record_dir),
                 )
                 if record is not None:
                     report["pushes"].append(record)
@@ -449,4 +535,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--train-trials", type=int, default=200)
     parser.add_argument("--method", default="poe")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NODE.NAME=VALUE",
+        help="override a node parameter of the launch file, e.g. sim_node.camera_width=320",
+    )
+    parser.add_argument("--record-dir", default=None, help="record each push's topics to a bag here")
     parser.set_defaults(func=_handle)
