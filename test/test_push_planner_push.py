@@ -38,6 +38,7 @@ def dense_line_distance(traj, p0, p1, per_segment=25):
         ([0.10, 0.33, 0.04], [-1.0, 0.0, 0.0], 0.20),  # sideways across the front, like the original demo
         ([0.0, 0.30, 0.02], [0.0, 1.0, 0.0], 0.10),  # straight away from the base, low
         ([-0.05, 0.40, 0.10], [0.3, -1.0, 0.0], 0.10),  # diagonal towards the base, high
+        ([-0.02, 0.28, 0.02], [0.1, 1.0, 0.0], 0.20),  # radial, 0.28 -> 0.48 m: the tilt must change
     ],
 )
 def test_push_keeps_the_finger_within_1mm_of_the_line(pusher, start, direction, length):
@@ -62,6 +63,7 @@ def test_push_keeps_the_finger_within_1mm_of_the_line(pusher, start, direction, 
     # The finger orientation is of the reachable family and reported.
     assert "finger tilt" in plan.message
     assert tilt_of_orientation(plan.push_poses[0][:3, :3]) == pytest.approx(plan.tilt)
+    assert tilt_of_orientation(plan.push_poses[-1][:3, :3]) == pytest.approx(plan.tilt_end)
     reached = CHAIN.forward_kinematics(push.positions)
     assert np.abs(reached[:, :3, :3] - plan.push_poses[:, :3, :3]).max() < 1e-3
     # Joint velocities at the push points match the finger velocity (DLS).

@@ -2,12 +2,13 @@
 
 1. Finger orientation: the 5-DOF Katana can only point its last link within the vertical plane
    through the base axis and the finger, so the finger (frame A) is given an orientation of that
-   family: z of A (along the rod, towards the wrist) tilted up from the horizontal by `tilt`, pointing
-   back towards the base, and x of A horizontal, perpendicular to that plane (q5 = 0 roll). The tilt
-   is chosen per push as the best reachable one: among candidate tilts whose IK succeeds collision
-   free at the pre-push, start, middle and end points of the push, the one with the largest
-   joint-limit margin (or, when the request carries a finger orientation, the feasible tilt closest
-   to that orientation's tilt). The chosen tilt is reported.
+   family: z of A (along the rod, towards the wrist) tilted up from the horizontal by a tilt angle,
+   pointing back towards the base, and x of A horizontal, perpendicular to that plane (q5 = 0 roll).
+   The tilts are chosen per push as the best reachable ones: a start tilt that reaches the pre-push
+   and start poses, an end tilt that reaches the end pose, both collision free, with the smallest
+   change between them (a constant tilt whenever one works; otherwise the tilt varies along the
+   push with the same profile as the position), ties broken by the joint-limit margin or by the
+   tilt of a requested orientation. The chosen tilts are reported.
 2. Approach movement: the path planner (collision checked, skin) to a pre-push pose
    `approach_height` above the push start, then a straight descent to the start pose.
 3. Forward push: a straight workspace line from a minimum-jerk velocity profile (Eq. 4.74), turned
@@ -30,6 +31,7 @@ from push_planner.ik import DifferentialEvolutionIK, damped_least_squares
 from push_planner.kinematics import Array, RevoluteChain
 from push_planner.planner import PathPlanner, PlanningError, PlanResult
 from push_planner.trajectory import JointTrajectoryArrays, concatenate, min_jerk_position, min_jerk_velocity
+from pushcell_common.rigid_body import so3_log
 
 
 def finger_orientation(position: ArrayLike, tilt: float) -> Array:
@@ -60,9 +62,10 @@ class PushPlan:
     push_start_index: int = 0
     push_times: Array = field(default_factory=lambda: np.zeros(0))
     push_poses: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
-    tilt: float = float("nan")
+    tilt: float = float("nan")  # finger tilt at the push start (rad above horizontal)
     max_line_error: float = float("nan")
     approach: PlanResult | None = None
+    tilt_end: float = float("nan")  # finger tilt at the push end
 
 
 @dataclass
@@ -119,69 +122,96 @@ class PushPlanner:
         r = self.ik.solve(goal, seed_q=seed_q, collision_free=collision.is_free)
         return (r.q, "") if r.success else (None, r.message)
 
-    def choose_tilt(
+    def choose_tilts(
         self, start: Array, end: Array, seed_q: Array, preferred_tilt: float | None = None
-    ) -> tuple[float, Array, Array, str]:
-        """Best reachable tilt for the push; returns (tilt, q_pre, q_start, report)."""
+    ) -> tuple[float, float, Array, str]:
+        """Best reachable tilts at the push start and end; returns (tilt_start, tilt_end, q_pre, report).
+
+        Feasible start tilts reach the pre-push pose (planner skin) and the start pose (push model)
+        collision free; feasible end tilts reach the end pose. Among the pairs whose middle tilt also
+        reaches the middle point, the one with the smallest tilt change is chosen (ties: the largest
+        joint-limit margin, or the closest to a requested tilt).
+        """
         c = self.config
         pre = start + np.array([0.0, 0.0, c.approach_height])
-        mid = 0.5 * (start + end)
         lo, hi = self.chain.lower, self.chain.upper
-        feasible: list[tuple[float, float, Array, Array]] = []
+
+        def margin(q: Array) -> float:
+            return float(np.min(np.minimum(q - lo, hi - q) / (hi - lo)))
+
+        starts: list[tuple[float, Array, Array]] = []
+        ends: list[tuple[float, Array]] = []
         for tilt_deg in c.tilts_deg:
             tilt = np.radians(tilt_deg)
             q_pre, _ = self._ik_free(self._goal(pre, tilt), seed_q, self.planner.collision)
-            if q_pre is None:
-                continue
-            q_start, _ = self._ik_free(self._goal(start, tilt), q_pre, self.push_collision)
-            if q_start is None:
-                continue
-            qs = [q_pre, q_start]
-            ok = True
-            for point in (mid, end):
-                q, _ = self._ik_free(self._goal(point, tilt), qs[-1], self.push_collision)
-                if q is None:
-                    ok = False
-                    break
-                qs.append(q)
-            if not ok:
-                continue
-            arr = np.array(qs)
-            margin = float(np.min(np.minimum(arr - lo, hi - arr) / (hi - lo)))
-            feasible.append((tilt, margin, q_pre, q_start))
-        if not feasible:
+            if q_pre is not None:
+                q_start, _ = self._ik_free(self._goal(start, tilt), q_pre, self.push_collision)
+                if q_start is not None:
+                    starts.append((tilt, q_pre, q_start))
+            q_end, _ = self._ik_free(self._goal(end, tilt), seed_q if q_pre is None else q_pre, self.push_collision)
+            if q_end is not None:
+                ends.append((tilt, q_end))
+        if not starts or not ends:
+            where = "start (with the pre-push pose above it)" if not starts else "end"
             raise PlanningError(
-                "push not reachable: no finger tilt in "
-                f"{list(c.tilts_deg)} deg reaches the pre-push, start, middle and end poses without collision"
+                f"push not reachable: no finger tilt in {list(c.tilts_deg)} deg reaches the push {where} "
+                "without collision"
             )
-        if preferred_tilt is not None:
-            best = min(feasible, key=lambda f: abs(f[0] - preferred_tilt))
-            why = f"closest feasible to the requested {np.degrees(preferred_tilt):.1f} deg"
-        else:
-            best = max(feasible, key=lambda f: f[1])
-            why = f"largest joint-limit margin {best[1]:.3f}"
-        report = f"finger tilt {np.degrees(best[0]):.0f} deg above horizontal ({why}; {len(feasible)} feasible)"
-        return best[0], best[2], best[3], report
+        pairs = []
+        for t0, q_pre, q_start in starts:
+            for t1, q_end in ends:
+                score = min(margin(q_pre), margin(q_start), margin(q_end))
+                prefer = 0.0 if preferred_tilt is None else abs(0.5 * (t0 + t1) - preferred_tilt)
+                pairs.append((abs(t1 - t0), prefer, -score, t0, t1, q_pre, q_start))
+        pairs.sort(key=lambda x: x[:3])
+        mid = 0.5 * (start + end)
+        for change, _, neg_score, t0, t1, q_pre, q_start in pairs[:12]:
+            q_mid, _ = self._ik_free(self._goal(mid, 0.5 * (t0 + t1)), q_start, self.push_collision)
+            if q_mid is None:
+                continue
+            if change < 1e-9:
+                report = f"finger tilt {np.degrees(t0):.0f} deg above horizontal"
+            else:
+                report = f"finger tilt {np.degrees(t0):.0f} -> {np.degrees(t1):.0f} deg above horizontal"
+            why = "smallest tilt change"
+            why += (
+                f", closest to the requested {np.degrees(preferred_tilt):.0f} deg" if preferred_tilt is not None else ""
+            )
+            report += f" ({why}; joint-limit margin {-neg_score:.3f}; {len(starts)}x{len(ends)} tilts feasible)"
+            return t0, t1, q_pre, report
+        raise PlanningError("push not reachable: no tilt pair reaches the middle of the push without collision")
 
     def line_trajectory(
-        self, p0: Array, p1: Array, tilt: float, duration: float, q0: Array
+        self, p0: Array, p1: Array, tilt0: float, tilt1: float, duration: float, q0: Array
     ) -> tuple[JointTrajectoryArrays, Array, Array]:
         """Workspace control mode along the straight line p0 -> p1 (Sec. 4.3.3.1, Eq. 4.74 profile).
 
-        Returns the joint trajectory, the stamps and the desired finger poses (4x4).
+        The finger tilt goes from tilt0 to tilt1 with the same profile as the position. Returns the
+        joint trajectory, the stamps and the desired finger poses (4x4).
         """
         c = self.config
         steps = max(2, int(np.ceil(duration / c.control_period)))
         times = np.linspace(0.0, duration, steps + 1)
-        tau = times / duration
         delta = p1 - p0
-        positions = p0 + min_jerk_position(tau)[:, None] * delta
-        lin_vel = (min_jerk_velocity(tau) / duration)[:, None] * delta
-        poses = np.array([self._goal(p, tilt) for p in positions])
-        # Angular velocity: the orientation family turns with the azimuth of the finger about z.
-        xy2 = positions[:, 0] ** 2 + positions[:, 1] ** 2
-        yaw_rate = (positions[:, 0] * lin_vel[:, 1] - positions[:, 1] * lin_vel[:, 0]) / xy2
-        twist = np.concatenate([lin_vel, np.zeros((len(times), 2)), yaw_rate[:, None]], axis=1)
+
+        def pose_at(t: Array) -> tuple[Array, Array]:
+            s = min_jerk_position(np.asarray(t) / duration)
+            pos = p0 + s[:, None] * delta
+            rot = np.array([finger_orientation(p, tilt0 + (tilt1 - tilt0) * si) for p, si in zip(pos, s)])
+            return pos, rot
+
+        positions, rotations = pose_at(times)
+        poses = np.tile(np.eye(4), (len(times), 1, 1))
+        poses[:, :3, :3] = rotations
+        poses[:, :3, 3] = positions
+        lin_vel = (min_jerk_velocity(times / duration) / duration)[:, None] * delta
+        # Angular velocity of the orientation path by a central difference of the rotations.
+        h = 1e-4 * duration
+        _, r_plus = pose_at(np.clip(times + h, 0.0, duration))
+        _, r_minus = pose_at(np.clip(times - h, 0.0, duration))
+        span = np.clip(times + h, 0.0, duration) - np.clip(times - h, 0.0, duration)
+        omega = so3_log(r_plus @ np.swapaxes(r_minus, -1, -2)) / span[:, None]
+        twist = np.concatenate([lin_vel, omega], axis=1)
         q = np.zeros((len(times), self.chain.dof))
         qd = np.zeros_like(q)
         q_prev = np.asarray(q0, dtype=float)
@@ -252,13 +282,13 @@ class PushPlanner:
             preferred_tilt = None
             if preferred_rotation is not None:
                 preferred_tilt = tilt_of_orientation(preferred_rotation)
-            tilt, q_pre, _q_push0, report = self.choose_tilt(p0, p1, q_start_now, preferred_tilt)
+            tilt0, tilt1, q_pre, report = self.choose_tilts(p0, p1, q_start_now, preferred_tilt)
             approach = self.planner.plan(q_start_now, q_pre, approach_duration, seed=seed)
             if not approach.success:
                 raise PlanningError(f"approach to the pre-push pose failed: {approach.message}")
             pre = p0 + np.array([0.0, 0.0, c.approach_height])
-            descent, _, _ = self.line_trajectory(pre, p0, tilt, c.descent_duration, q_pre)
-            push, push_times, push_poses = self.line_trajectory(p0, p1, tilt, duration, descent.positions[-1])
+            descent, _, _ = self.line_trajectory(pre, p0, tilt0, tilt0, c.descent_duration, q_pre)
+            push, push_times, push_poses = self.line_trajectory(p0, p1, tilt0, tilt1, duration, descent.positions[-1])
             for name, part in (("descent", descent), ("push", push)):
                 if not self.push_collision.path_free(part.positions, 0.002):
                     raise PlanningError(f"the {name} collides with the table or an obstacle")
@@ -272,4 +302,6 @@ class PushPlanner:
         whole = concatenate([approach.trajectory, descent, push])
         push_start_index = len(approach.trajectory.times) + len(descent.times) - 2
         message = f"ok: {report}; line error {error * 1000:.3f} mm"
-        return PushPlan(True, message, whole, push_start_index, push_times, push_poses, tilt, error, approach)
+        return PushPlan(
+            True, message, whole, push_start_index, push_times, push_poses, tilt0, error, approach, tilt_end=tilt1
+        )
