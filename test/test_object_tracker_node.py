@@ -56,7 +56,7 @@ class Harness:
 
         self.shape_pub = self.node.create_publisher(ObjectShapeMsg, "/object/shape", latched)
         self.info_pub = self.node.create_publisher(CameraInfo, "/camera/camera_info", qos_profile_sensor_data)
-        self.image_pub = self.node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+        self.image_pub = self.node.create_publisher(Image, "/camera/image_raw", 2)  # like sim_bridge
         self.poses: list[PoseStamped] = []
         self.confidences: list[float] = []
         self.lock = threading.Lock()

@@ -11,6 +11,8 @@ Parameters:
   y down, z forward); the default is the cell's table camera (sim_bridge's default view).
 - auto_initialize (true): search for the object while there is no track.
 - world_frame ("world").
+- best_effort_images (false): subscribe to images best-effort (for a sensor-QoS camera driver);
+  by default reliable, keeping only the newest image, like sim_bridge's publisher.
 
 Bad input (empty image, unsupported encoding, inconsistent sizes, no CameraInfo or shape yet,
 an invalid shape): a logged warning, no pose published; the node keeps running and tracks
@@ -77,12 +79,14 @@ class TrackerNode(Node):
         self.declare_parameter("camera_pose", _default_camera_pose())
         self.declare_parameter("auto_initialize", True)
         self.declare_parameter("world_frame", "world")
+        self.declare_parameter("best_effort_images", False)
         pose = [float(v) for v in self.get_parameter("camera_pose").value]
         if len(pose) != 7 or not is_unit_quaternion(pose[3:]):
             raise ValueError(f"camera_pose: expected x, y, z, qx, qy, qz, qw with a unit quaternion, got {pose}")
         self.world_from_camera = pose_vector_to_matrix(np.array(pose))
         self.auto_initialize = bool(self.get_parameter("auto_initialize").value)
         self.frame = str(self.get_parameter("world_frame").value)
+        self.best_effort = bool(self.get_parameter("best_effort_images").value)
         self.shape: ObjectShape | None = None
         self.camera: Camera | None = None
         self.tracker: EdgeTracker | None = None
@@ -96,7 +100,8 @@ class TrackerNode(Node):
         self.create_subscription(ObjectShapeMsg, "/object/shape", self.on_shape, latched)
         self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, qos_profile_sensor_data)
         # Only the newest image: a slow frame (a re-detection) must not queue stale ones.
-        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        reliability = ReliabilityPolicy.BEST_EFFORT if self.best_effort else ReliabilityPolicy.RELIABLE
+        latest = QoSProfile(depth=1, reliability=reliability)
         self.create_subscription(Image, "/camera/image_raw", self.on_image, latest)
         self.create_service(InitTracker, "/tracker/initialize", self.on_initialize)
         self.get_logger().info("tracker_node ready")
