@@ -55,6 +55,7 @@ def register_train(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--bandwidth-scale", type=float, default=None, help="KDE bandwidth scale (PoE methods)")
     p.add_argument("--max-trials", type=int, default=None, help="use only the first N trials")
+    p.add_argument("--no-cache", action="store_true", help="do not write the trials' npz cache beside the bags")
     p.set_defaults(func=_cmd_train)
 
 
@@ -66,7 +67,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except UnknownMethodError as exc:
         return _error("train", str(exc))
     try:
-        trials = load_trials(args.bags)
+        trials = load_trials(args.bags, use_cache=not args.no_cache)
     except (TrialFormatError, OSError) as exc:
         return _error("train", str(exc))
     if args.max_trials is not None:
@@ -170,6 +171,7 @@ def register_evaluate(subparsers: Any) -> None:
     p.add_argument("--model", required=True)
     p.add_argument("--bags", required=True, help="directory of trial bags with full object trajectories")
     p.add_argument("--points", type=int, default=1000, help="points attached to the object (Sec. 5.4.1.3)")
+    p.add_argument("--no-cache", action="store_true", help="do not write the trials' npz cache beside the bags")
     p.set_defaults(func=_cmd_evaluate)
 
 
@@ -178,7 +180,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     try:
         predictor = load_model(args.model)
-        trials = load_trials(args.bags)
+        trials = load_trials(args.bags, use_cache=not args.no_cache)
     except (ModelFormatError, TrialFormatError, OSError) as exc:
         return _error("evaluate", str(exc))
     if not trials:
