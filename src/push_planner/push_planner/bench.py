@@ -185,11 +185,12 @@ def planner_main(argv: list[str]) -> int:
     rng = np.random.default_rng(args.seed)
     starts = random_free_configurations(model, n, rng)
     goals = random_free_configurations(model, n, rng)
-    success, plan_ms, ratios_free, ratios_blocked, dense_ok, blocked_ms = [], [], [], [], [], []
+    success, plan_ms, plan_cpu_ms, ratios_free, ratios_blocked, dense_ok, blocked_ms = [], [], [], [], [], [], []
     for k, (a, b) in enumerate(zip(starts, goals)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         r = planner.plan(a, b, seed=args.seed + k)
         plan_ms.append((time.perf_counter() - t0) * 1000.0)
+        plan_cpu_ms.append((time.thread_time() - c0) * 1000.0)
         success.append(r.success)
         if not r.success:
             continue
@@ -208,6 +209,7 @@ def planner_main(argv: list[str]) -> int:
         "success_rate": round(float(np.mean(success)), 4),
         "median_plan_ms": round(float(np.median(plan_ms)), 2),
         "p95_plan_ms": round(float(np.percentile(plan_ms, 95)), 2),
+        "median_plan_cpu_ms": round(float(np.median(plan_cpu_ms)), 2),
         "path_length_ratio": round(float(np.mean(ratios_free)), 4) if ratios_free else None,
         "straight_line_free_pairs": len(ratios_free),
         "path_length_ratio_blocked_pairs": round(float(np.mean(ratios_blocked)), 4) if ratios_blocked else None,
