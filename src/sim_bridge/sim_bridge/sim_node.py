@@ -69,6 +69,11 @@ def make_node():
             x = float(_declare(self, "object_x", 0.0))
             y = float(_declare(self, "object_y", 0.35))
             yaw = float(_declare(self, "object_yaw", 0.0))
+            shape_file = str(_declare(self, "object_shape_file", ""))
+            if shape_file:
+                from sim_bridge.cli import load_shape
+
+                config.object_shape = load_shape(shape_file)  # ShapeError names the file and field
             if not spawn:
                 config.object_shape = None
             else:
@@ -216,11 +221,15 @@ def main(argv: list[str] | None = None) -> int:
 
     rclpy.init(args=sys.argv if argv is None else argv)
     node = None
+    code = 0
     try:
         node = make_node()()
         run(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ShapeError, ValueError) as exc:  # bad parameters: say which, exit non-zero
+        print(f"sim_node: error: {exc}", file=sys.stderr, flush=True)
+        code = 2
     finally:
         cell = getattr(node, "cell", None)
         if node is not None:
@@ -228,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         if cell is not None:
             cell.close()
-    return 0
+    return code
 
 
 if __name__ == "__main__":
