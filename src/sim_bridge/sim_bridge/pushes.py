@@ -224,7 +224,9 @@ def sample_trial(scenario: Scenario, base_shape: ObjectShape, seed: int, index: 
     weights = np.array([w for _, _, w in scenario.push_types], float)
     for _attempt in range(MAX_ATTEMPTS):
         face, direction, _ = scenario.push_types[int(rng.choice(len(weights), p=weights / weights.sum()))]
-        if shape.kind == "box" and face != "side":
+        if shape.kind == "box":
+            if direction == "downward":
+                raise ValueError(f"scenario {scenario.name}: downward pushes need a polyflap, got a box")
             face = "side"
         if direction == "orthogonal":
             angle = rng.normal(0.0, scenario.orthogonal_spread)

@@ -98,6 +98,11 @@ def test_every_scenario_samples_clear_pushes(name):
     assert len(shapes) == (1 if scenario.shape_variation in (None, "box") else 15)
     with pytest.raises(ValueError, match="scenario"):
         get_scenario("nope")
+    if name == "mixed":  # polyflap faces map to the box's sides; downward pushes need a polyflap
+        box = ObjectShape("box", (0.08, 0.08, 0.08), 0.1)
+        assert sample_trial(scenario, box, 1, 0).plan.info["face"] == "side"
+        with pytest.raises(ValueError, match="downward"):
+            sample_trial(get_scenario("downward"), box, 1, 0)
 
 
 def test_reality_physics_differs_from_nominal():
