@@ -16,7 +16,7 @@ setup(
     description="Product-of-experts push prediction, baselines and simplified physics.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": ["predictor_node = poe_predictor.predictor_node:main"],
         "pushcell.commands": [
             "experiment = poe_predictor.experiments.cli:register",
             "train = poe_predictor.cli:register_train",

@@ -228,7 +228,32 @@ class PoEPredictor:
             raise ValueError(f"fit: trials of several shape kinds {sorted(kinds)}; learn one model per kind")
         self.shape_kind_ = kinds.pop()
         self.experts_ = self._make_experts()
-        rng = np.random.default_rng(self.seed)
+        samples = self._collect(trials)
+        if not samples:
+            raise ValueError("fit: no trial has a contact phase (the finger never touches the object)")
+        self._store(samples, np.random.default_rng(self.seed))
+        return self
+
+    def partial_fit(self, trials: list[Trial]) -> PoEPredictor:
+        """Online learning: add the contact-phase samples of more trials (bandwidths re-estimated)."""
+        if not hasattr(self, "experts_"):
+            return self.fit(trials)
+        trials = list(trials)
+        for t in trials:
+            if t.shape.kind != self.shape_kind_:
+                raise ValueError(
+                    f"partial_fit: trial {t.name!r} is a {t.shape.kind!r}, the model a {self.shape_kind_!r}"
+                )
+        new = self._collect(trials)
+        if not new:
+            return self
+        merged = [
+            (np.concatenate([e.kde.y_, y]), np.concatenate([e.kde.z_, z])) for e, (y, z) in zip(self.experts_, new)
+        ]
+        self._store(merged, np.random.default_rng([self.seed, sum(len(y) for y, _ in merged)]))
+        return self
+
+    def _collect(self, trials: list[Trial]) -> list[tuple[Array, Array]]:
         ys: list[list[Array]] = [[] for _ in self.experts_]
         zs: list[list[Array]] = [[] for _ in self.experts_]
         for trial in trials:
@@ -248,9 +273,11 @@ class PoEPredictor:
                 ys[i].append(y)
                 zs[i].append(z)
         if not ys[0]:
-            raise ValueError("fit: no trial has a contact phase (the finger never touches the object)")
-        for i, expert in enumerate(self.experts_):
-            y, z = np.concatenate(ys[i]), np.concatenate(zs[i])
+            return []
+        return [(np.concatenate(y), np.concatenate(z)) for y, z in zip(ys, zs)]
+
+    def _store(self, samples: list[tuple[Array, Array]], rng: np.random.Generator) -> None:
+        for expert, (y, z) in zip(self.experts_, samples):
             if isinstance(expert, ShapeExpert):
                 y, z = _limit_rest(y, z, self.rest_fraction, rng)
             if self.max_samples is not None and len(y) > self.max_samples:
@@ -262,7 +289,6 @@ class PoEPredictor:
         margin = 0.25 * span + 3.0 * self.experts_[0].kde.h_z_
         self.lower_ = np.minimum(z_all.min(0), 0.0) - margin
         self.upper_ = np.maximum(z_all.max(0), 0.0) + margin
-        return self
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "experts_"):
