@@ -27,7 +27,12 @@ class PhysicsSettings:
     multiplies the two bodies' values); restitution for every body; spinning/rolling friction of
     the object; object_mass_scale multiplies the ObjectShape mass; object_com_offset (m, body
     frame) moves the centre of mass away from the uniform-density one; contact_stiffness and
-    contact_damping (None = Bullet's rigid contacts) soften object contacts.
+    contact_damping (None = Bullet's rigid contacts) soften object contacts; constraint_erp is
+    Bullet's (non-contact) error reduction: 1.0 puts the free finger where its constraint target
+    is after every step (exact kinematic control, error ~1 um instead of a 4-step lag with the
+    default 0.2); contacts keep Bullet's separate contact ERP, so pushes are unchanged by it.
+    finger_max_force bounds the finger constraint (N); arm_*_gain are the joint position
+    controller gains of the simulated arm.
     """
 
     time_step: float = 1.0 / 240.0
@@ -44,6 +49,7 @@ class PhysicsSettings:
     object_com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     contact_stiffness: float | None = None
     contact_damping: float | None = None
+    constraint_erp: float = 1.0
     finger_max_force: float = 200.0
     arm_position_gain: float = 0.3
     arm_velocity_gain: float = 1.0

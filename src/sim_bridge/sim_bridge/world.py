@@ -106,6 +106,7 @@ class CellWorld:
             numSolverIterations=s.solver_iterations,
             deterministicOverlappingPairs=s.deterministic_overlapping_pairs,
             numSubSteps=0,
+            erp=s.constraint_erp,
         )
         c.setGravity(0.0, 0.0, -s.gravity)
         self.steps = 0

@@ -74,13 +74,11 @@ def test_trial_timing_and_finger_follows_plan_exactly():
     spec = sample_trial(get_scenario("mixed"), ObjectShape.standard_polyflap(), 1, 0)
     trial = simulate_trial(spec)
     assert len(trial.finger_poses) == 151
-    assert np.array_equal(np.diff(trial.finger_stamps_ns) // 1000, np.full(150, 66666)) or np.all(
-        np.abs(np.diff(trial.finger_stamps_ns) - 1e9 / 15) <= 1
-    )
+    assert np.all(np.abs(np.diff(trial.finger_stamps_ns) - 1e9 / 15) <= 1)
     times = trial.times_s
     planned = np.array([spec.plan.position_at(t) for t in times])
-    # Kinematic control: the sampled finger is on the planned path (sub-millimetre).
-    assert np.abs(trial.finger_poses[:, :3] - planned).max() < 1e-3
+    # Kinematic control: the sampled finger is on the planned path (to a few micrometres).
+    assert np.abs(trial.finger_poses[:, :3] - planned).max() < 2e-5
     path = np.linalg.norm(trial.finger_poses[-1, :3] - trial.finger_poses[0, :3])
     assert 0.2 < path < 0.33
 
