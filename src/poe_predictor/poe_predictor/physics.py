@@ -61,6 +61,7 @@ from pushcell_common.trial_bag import Trial
 Array = np.ndarray
 
 ROD_SAMPLES = 4  # points on the finger rod (besides the sphere) checked for penetration
+GROUND_TOLERANCE = 1e-4  # m, summed corner depth below which a resting object counts as standing on the table
 
 
 @dataclass
@@ -115,8 +116,31 @@ class SimplifiedPhysics:
         self.finger_radii = np.array([rep.FINGER_SPHERE_RADIUS] + [rep.FINGER_ROD_RADIUS] * ROD_SAMPLES)
 
     def body_motions(self, com_twists: Array) -> Array:
-        """Body motions T^{B_t,B_t+1} (P,4,4) from twists about the centre of mass in body axes (P,6)."""
-        return self.com_frame @ rb.se3_exp(com_twists) @ self.com_frame_inv
+        """Body motions T^{B_t,B_t+1} (P,4,4) from twists about the centre of mass in body axes (P,6):
+        T_c e^(xi^) T_c^-1 with T_c the translation to the centre of mass."""
+        x = np.atleast_2d(np.asarray(com_twists, dtype=float))
+        v, w = x[:, :3], x[:, 3:]
+        # Closed form of e^(xi^) (Appendix A.3.2, Rodrigues and the SO(3) left Jacobian), fused for speed.
+        th2 = np.einsum("pi,pi->p", w, w)
+        th = np.sqrt(th2)
+        small = th < 1e-4
+        safe = np.where(small, 1.0, th)
+        a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
+        b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+        c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / safe**3)
+        k = np.zeros((len(x), 3, 3))
+        k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+        k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+        outer = w[:, :, None] * w[:, None, :]  # K^2 = w w^T - |w|^2 I
+        rot = a[:, None, None] * k + b[:, None, None] * outer
+        rot[:, [0, 1, 2], [0, 1, 2]] += (1.0 - b * th2)[:, None]
+        wv = np.einsum("pi,pi->p", w, v)
+        trans = v + b[:, None] * np.cross(w, v) + c[:, None] * (w * wv[:, None] - th2[:, None] * v)
+        out = np.zeros((len(x), 4, 4))
+        out[:, :3, :3] = rot
+        out[:, :3, 3] = trans + self.com - rot @ self.com
+        out[:, 3, 3] = 1.0
+        return out
 
     def com_twists(self, body_motions: Array) -> Array:
         return rb.se3_log(self.com_frame_inv @ np.asarray(body_motions, float) @ self.com_frame)
@@ -167,11 +191,13 @@ class SimplifiedPhysics:
             rot = b[:3, :3] @ m[:, :3, :3]  # (P,3,3) rotation of B_t+1
             pos = m[:, :3, 3] @ b[:3, :3].T + b[:3, 3]  # (P,3) origin of B_t+1
             c_new = rot @ centroid + pos  # (P,3) particle centroid after the move
-            accel = np.linalg.norm(c_new - 2.0 * c_now + c_prev, axis=-1)  # Eq. 6.3 / N
+            acc = c_new - 2.0 * c_now + c_prev
+            accel = np.sqrt(np.einsum("pi,pi->p", acc, acc))  # Eq. 6.3 / N
             gravity = c_new[:, 2] - c_now[2]  # Eq. 6.4 / N, G = (0, 0, -1)
             if len(ground_body):
                 moved = ground_body @ np.swapaxes(rot, 1, 2) + pos[:, None, :]
-                friction = np.linalg.norm(moved - ground_world, axis=-1).sum(axis=1) / n  # Eq. 6.5 / N
+                slide = moved - ground_world
+                friction = np.sqrt(np.einsum("pni,pni->pn", slide, slide)).sum(axis=1) / n  # Eq. 6.5 / N
             else:
                 friction = np.zeros(len(m))
             # Eq. 6.6: finger points in B_t+1 = M^-1 (points in B_t); corners below the table.
@@ -288,7 +314,6 @@ class _PhysicsRollout:
         rng: np.random.Generator,
         product: Any,
     ) -> StepResult:
-        identity = np.eye(4)[None]
         step_terms = physics.step_terms(b, b_prev, a1)
         com_to_body = rb.adjoint(physics.com_frame)  # body twist = Ad_{T_c} (twist about the COM)
 
@@ -351,13 +376,12 @@ class _PhysicsRollout:
         best = physics.body_motions(best_x[None])
         energy = float(step_terms(best)["energy"][0])
         expert_ld = float(expert_log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
-        del identity
         return StepResult(best[0], energy, expert_ld, True)
 
     def _at_rest_step(self, physics: SimplifiedPhysics, b: Array, b_prev: Array, a: Array, a1: Array) -> bool:
         """An approach step the DE can skip: the object rested in the previous step, stands on the
         table without penetrating it, and the finger stays farther than a margin from it."""
-        if not np.allclose(b, b_prev, atol=1e-12) or physics.ground_depth(b[None])[0] > 0.0:
+        if not np.allclose(b, b_prev, atol=1e-12) or physics.ground_depth(b[None])[0] > GROUND_TOLERANCE:
             return False
         margin = 2.0 * float(np.linalg.norm(a1[:3, 3] - a[:3, 3])) + 0.005
         return float(rep.finger_surface_distance(physics.shape, a1[:3, 3], b)) > margin
