@@ -150,9 +150,10 @@ class DifferentialEvolutionIK:
     randomly chosen default vector and replaces it at once if better and collision free. Deviation
     for speed: children are generated and evaluated in vectorised batches of `batch_size` from the
     current population (batch-asynchronous rather than one child at a time). Stop when the pose is
-    within tolerance, when the variance of distances between 100 random member pairs falls below
-    `variance_threshold` (Golem: 1e-5), after `max_rounds` (the
-    deterministic work budget), or at the wall-clock safety cap `time_limit_s`.
+    within tolerance, after `max_rounds` (the
+    deterministic work budget), or at the wall-clock safety cap `time_limit_s`. Golem also stops when
+    the variance of distances between 100 random member pairs falls below 1e-5; here that only marks
+    the population as converged (`variance_threshold`) and the rounds go on with fresh restarts.
 
     Memetic local refinement (not in the thesis; as memetic/TRAC-IK-style solvers do): each round,
     members are refined (round 0: the seeds and the best, `refine_members` in all; later rounds:
@@ -216,6 +217,8 @@ class DifferentialEvolutionIK:
         self.collision_free = collision_free
         self.seed = seed
         self._w = np.array([1.0, 1.0, 1.0, orientation_scale, orientation_scale, orientation_scale])
+        # Refinement stops below this fraction of the tolerances (the final check is exact).
+        self.refine_tolerance_factor = 0.6
 
     # -- objectives -------------------------------------------------------------------------------
     def _objective(self, q: Array, tool: Array, goal: Array, p_cur: Array | None) -> tuple[Array, Array, Array]:
@@ -245,8 +248,8 @@ class DifferentialEvolutionIK:
         return f, ep, er, tool
 
     # -- local refinement -------------------------------------------------------------------------
-    def _refine(self, q: Array, goal: Array) -> tuple[Array, Array, Array]:
-        """Vectorised Levenberg-Marquardt on the weighted pose residual; returns (q, ep, er).
+    def _refine(self, q: Array, goal: Array) -> tuple[Array, Array, Array, Array]:
+        """Vectorised Levenberg-Marquardt on the weighted pose residual; returns (q, ep, er, tool poses).
 
         Each step solves the damped normal equations (J^T J + lambda^2 I) dq = J^T e (Eq. 4.47, the
         same step as Eq. 4.53, cheaper than an SVD for 5 joints); lambda adapts per member.
@@ -260,8 +263,9 @@ class DifferentialEvolutionIK:
         rw = res * w
         err = (rw * rw).sum(-1)
         jac = self.chain.manipulator_jacobian(q, st) * w[:, None]
-        tol_p2 = (0.3 * self.position_tolerance) ** 2
-        tol_r2 = (0.3 * self.orientation_tolerance) ** 2
+        tool = st.tool
+        tol_p2 = (self.refine_tolerance_factor * self.position_tolerance) ** 2
+        tol_r2 = (self.refine_tolerance_factor * self.orientation_tolerance) ** 2
         for _ in range(self.refine_iterations):
             sq = res * res
             if ((sq[:, :3].sum(-1) <= tol_p2) & (sq[:, 3:].sum(-1) <= tol_r2)).any():
@@ -277,17 +281,18 @@ class DifferentialEvolutionIK:
             better = err_new < err
             lam = np.where(better, np.maximum(lam * 0.3, 1e-7), np.minimum(lam * 5.0, 1.0))
             if better.all():
-                q, res, rw, err = q_new, res_new, rw_new, err_new
+                q, res, rw, err, tool = q_new, res_new, rw_new, err_new, st_new.tool
                 jac = self.chain.manipulator_jacobian(q_new, st_new) * w[:, None]
             elif better.any():
                 b1 = better[:, None]
+                tool = np.where(better[:, None, None], st_new.tool, tool)
                 q = np.where(b1, q_new, q)
                 res = np.where(b1, res_new, res)
                 rw = np.where(b1, rw_new, rw)
                 err = np.where(better, err_new, err)
                 jac_new = self.chain.manipulator_jacobian(q_new, st_new) * w[:, None]
                 jac = np.where(better[:, None, None], jac_new, jac)
-        return q, np.sqrt((res[:, :3] ** 2).sum(-1)), np.sqrt((res[:, 3:] ** 2).sum(-1))
+        return q, np.sqrt((res[:, :3] ** 2).sum(-1)), np.sqrt((res[:, 3:] ** 2).sum(-1)), tool
 
     # -- differential evolution -------------------------------------------------------------------
     def _de_batch(self, pop: Array, rng: np.random.Generator) -> tuple[Array, Array]:
@@ -355,34 +360,38 @@ class DifferentialEvolutionIK:
         pop = np.vstack([*(s[None] for s in seeds), rand])
         cost, _, _, _ = self._evaluate(pop, g, p_cur, collision_free)
         evaluations = len(pop)
-        best_ok: tuple[float, Array] | None = None
+        best_ok: tuple[float, Array, Array] | None = None
         message = "time limit"
-        refine_first = list(range(len(seeds)))
+        n_seeds = len(seeds)
         for round_index in range(self.max_rounds):
             # Memetic step: refine the best members (the seeds first in round 0).
-            order = [i for i in np.argsort(cost) if i not in refine_first]
+            order = np.argsort(cost)
             if round_index == 0:
-                idx = np.array((refine_first + order)[: self.refine_members])
+                order = order[order >= n_seeds]  # the seeds come first
+                idx = np.concatenate([np.arange(n_seeds), order])[: self.refine_members]
                 start = pop[idx]
             else:
                 # Half the best members, half fresh uniform restarts written over the worst members
                 # (keeps the population from collapsing into a basin whose solution lies outside the limits).
                 n_best = max(1, self.restart_members // 4)
                 n_fresh = self.restart_members - n_best
-                idx = np.array(order[:n_best] + order[::-1][:n_fresh])
+                idx = np.concatenate([order[:n_best], order[::-1][:n_fresh]])
                 start = pop[idx].copy()
                 start[n_best:] = rng.uniform(chain.lower, chain.upper, (n_fresh, n))
                 cost[idx[n_best:]] = np.inf
-            q_ref, ep_ref, er_ref = self._refine(start, g)
+            q_ref, ep_ref, er_ref, tool_ref = self._refine(start, g)
             evaluations += len(idx) * self.refine_iterations
-            f_ref, _, _, _ = self._evaluate(q_ref, g, p_cur, collision_free)
+            f_ref = self._objective(q_ref, tool_ref, g, p_cur)[0]
+            check = self.collision_free if collision_free is None else collision_free
+            if check is not None:
+                f_ref = np.where(np.asarray(check(q_ref), dtype=bool), f_ref, np.inf)
             improved = f_ref < cost[idx]
             pop[idx[improved]] = q_ref[improved]
             cost[idx[improved]] = f_ref[improved]
             ok = (ep_ref <= self.position_tolerance) & (er_ref <= self.orientation_tolerance) & np.isfinite(f_ref)
             if np.any(ok):
                 k = int(np.argmin(np.where(ok, f_ref, np.inf)))
-                best_ok = (float(f_ref[k]), q_ref[k].copy())
+                best_ok = (float(f_ref[k]), q_ref[k].copy(), tool_ref[k])
                 message = f"converged in round {round_index}"
                 break
             if time.perf_counter() - t0 > self.time_limit_s:
@@ -408,12 +417,11 @@ class DifferentialEvolutionIK:
         else:
             message = "round limit"
         if best_ok is not None:
-            q_best = best_ok[1]
-            f_best = best_ok[0]
+            f_best, q_best, pose = best_ok
         else:
             k = int(np.argmin(cost))
             q_best, f_best = pop[k].copy(), float(cost[k])
-        pose = chain.forward_kinematics(q_best)
+            pose = chain.forward_kinematics(q_best)
         dp, dr = pose_error(pose, g)
         success = bool(dp <= self.position_tolerance and dr <= self.orientation_tolerance and np.isfinite(f_best))
         if not np.isfinite(f_best):
