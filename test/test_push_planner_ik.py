@@ -28,7 +28,6 @@ def test_dls_stays_bounded_at_a_singular_configuration():
     jac = CHAIN.manipulator_jacobian(q)
     assert np.linalg.svd(jac, compute_uv=False).min() < 1e-12
     v = np.array([0.0, 0.05, 0.0, 0.0, 0.0, 0.0])  # impossible: straight out along the arm
-    pinv = np.linalg.pinv(jac, rcond=1e-15) @ v
     for lam in (0.1, 0.01, 0.001):
         qd = damped_least_squares(jac, v, lam)
         assert np.all(np.isfinite(qd))
@@ -37,7 +36,6 @@ def test_dls_stays_bounded_at_a_singular_configuration():
     near = CHAIN.manipulator_jacobian(np.array([0.0, 0.0, 1e-6, 0.0, 0.0]))
     assert np.linalg.norm(np.linalg.pinv(near) @ v) > 1e3
     assert np.linalg.norm(damped_least_squares(near, v, 0.01)) <= np.linalg.norm(v) / 0.02
-    assert np.linalg.norm(pinv) < np.inf
 
 
 def test_dls_vectorised():
