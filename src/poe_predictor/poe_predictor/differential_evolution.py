@@ -62,18 +62,22 @@ def differential_evolution(
         fit = np.asarray(objective(pop), float)
     evaluations = len(pop)
     p = len(pop)
+    g = int(generations)
     columns = np.arange(n)
-    for _ in range(int(generations)):
-        # r1, r2, r3 mutually different and different from p (Eq. C.5).
-        keys = rng.random((p, p))
-        keys[np.arange(p), np.arange(p)] = 2.0
-        r = np.argpartition(keys, 3, axis=1)[:, :3]
+    rows = np.arange(p)
+    # All random numbers of the run drawn at once (the same stream for a given seed).
+    offsets = np.argpartition(rng.random((g, p, p - 1)), 2, axis=2)[:, :, :3] + 1
+    partners = (rows[None, :, None] + offsets) % p  # r1, r2, r3 mutually different and != p (Eq. C.5)
+    starts = rng.integers(0, n, (g, p))
+    if n > 1:
+        lengths = 1 + np.cumprod(rng.random((g, p, n - 1)) < crossover, axis=2).sum(axis=2)
+    else:
+        lengths = np.ones((g, p), int)
+    for gen in range(g):
+        r = partners[gen]
         trial = pop[r[:, 0]] + factor * (pop[r[:, 1]] - pop[r[:, 2]])
-        # Exponential crossover (Eq. C.6).
-        start = rng.integers(0, n, p)
-        runs = np.cumprod(rng.random((p, n - 1)) < crossover, axis=1).sum(axis=1) if n > 1 else np.zeros(p, int)
-        length = 1 + runs
-        mask = ((columns[None, :] - start[:, None]) % n) < length[:, None]
+        # Exponential crossover (Eq. C.6): components start, start+1, ... (mod n), length k.
+        mask = ((columns[None, :] - starts[gen][:, None]) % n) < lengths[gen][:, None]
         cross = np.clip(np.where(mask, trial, pop), lower, upper)
         f_cross = np.asarray(objective(cross), float)
         evaluations += p

@@ -29,6 +29,7 @@ homogeneous ground; the information is the same, minus what cannot matter):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -212,15 +213,25 @@ class ShapeExpert(Expert):
         self.name = f"shape_{part_kind}"
 
     def frames(self, shape: ObjectShape) -> Array:
-        poses = [p.pose_in_body for p in rep.part_frames(shape) if p.kind == self.part_kind]
-        return np.stack(poses) if poses else np.zeros((0, 4, 4))
+        return _part_frames_of_kind(shape, self.part_kind)[0]
 
     def features(self, shape, b, a, a1):
-        frames = self.frames(shape)
+        frames, frame_maps = _part_frames_of_kind(shape, self.part_kind)
         world = b[:, None] @ frames[None]
         y = rep.ground_relation_features(world)
-        maps = np.broadcast_to(rep.motion_map(frames), (len(b), len(frames), 6, 6))
+        maps = np.broadcast_to(frame_maps, (len(b), len(frames), 6, 6))
         return y, maps
+
+
+@functools.lru_cache(maxsize=64)
+def _part_frames_of_kind(shape: ObjectShape, kind: str) -> tuple[Array, Array]:
+    """(T^{B,B^s} (F,4,4), motion maps (F,6,6)) of a shape's part frames of one kind (cached per shape)."""
+    poses = [p.pose_in_body for p in rep.part_frames(shape) if p.kind == kind]
+    frames = np.stack(poses) if poses else np.zeros((0, 4, 4))
+    maps = rep.motion_map(frames) if poses else np.zeros((0, 6, 6))
+    frames.setflags(write=False)
+    maps.setflags(write=False)
+    return frames, maps
 
 
 def make_experts(method: str, shape_kind: str, kde_params: dict | None = None) -> list[Expert]:
