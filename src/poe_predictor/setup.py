@@ -23,6 +23,6 @@ setup(
             "predict = poe_predictor.cli:register_predict",
             "evaluate = poe_predictor.cli:register_evaluate",
         ],
-        "pushcell.benchmarks": [],
+        "pushcell.benchmarks": ["predictor = poe_predictor.bench:main"],
     },
 )
