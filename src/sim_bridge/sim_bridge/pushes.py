@@ -14,7 +14,7 @@ import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
+from multiprocessing import get_all_start_methods, get_context
 from pathlib import Path
 from typing import Any
 
@@ -382,7 +382,10 @@ def generate_pushes(
         infos = _run_indices(indices, *args)
     else:
         chunks = [indices[j::jobs] for j in range(jobs)]
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        # fork (Linux): workers start in milliseconds instead of re-importing pybullet, scipy and
+        # rosbags; each opens its own pybullet connection, so nothing simulated is shared.
+        method = "fork" if "fork" in get_all_start_methods() else "spawn"
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context(method)) as pool:
             parts = list(pool.map(_run_indices, chunks, *[[a] * jobs for a in args]))
         infos = sorted((i for part in parts for i in part), key=lambda e: e["index"])
     meta = {
