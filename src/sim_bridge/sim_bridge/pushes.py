@@ -364,7 +364,8 @@ def generate_pushes(
     physics: str = "nominal",
 ) -> list[Path]:
     """Write trials 0..count-1 of the scenario as bags trial_NNNN in out (plus pushes.json with
-    the sampled parameters); identical for any number of jobs."""
+    the sampled parameters); identical for any number of jobs. jobs > 1 forks worker processes
+    (Linux): call it from a process without ROS threads (the CLI, a test), not from inside a node."""
     get_scenario(scenario)
     physics_preset(physics)
     if count < 1:
