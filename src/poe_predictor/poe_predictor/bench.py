@@ -5,8 +5,9 @@ thesis' Experiment 1), 1000 by default, cached under cache/ at the repository ro
 and generated when missing if the sim CLI is installed; otherwise the synthetic planar push
 scenario of poe_predictor.synthetic_pushes (the JSON says which under "data").
 Figures, on one core (BLAS threads limited to 1):
-- ms_per_step_median, ms_per_push_median (a push = 150 steps) of poe, global, lwpr, physics on
-  held-out pushes, and their E_av, E_f;
+- ms_per_step_median, ms_per_push_median (a push = 150 steps; wall clock) of poe, global, lwpr,
+  physics on held-out pushes, cpu_ms_per_step_median (process CPU time, one thread: the
+  single-core cost even when the machine is shared), and their E_av, E_f;
 - realtime_factor of poe: seconds of push predicted per second of computing;
 - peak_rss_mb: the process' peak resident memory;
 - de_gap: fraction of contact steps (on the true trajectories of held-out pushes) where the
@@ -53,9 +54,15 @@ def _shape_yaml() -> Path | None:
 
 def load_bench_trials(count: int, seed: int = 7) -> tuple[list, str]:
     """(trials, description of the data)."""
-    from pushcell_common.trial_bag import find_trial_bags, load_trials
+    from pushcell_common.trial_bag import find_trial_bags, load_trials, read_trial
 
     directory = CACHE / f"poe_bench_polyflap_mixed_{count}"
+    for other in sorted(CACHE.glob("poe_bench_polyflap_mixed_*")):
+        # A complete larger set serves a smaller request (its first `count` trials).
+        size = other.name.rsplit("_", 1)[-1]
+        if size.isdigit() and int(size) >= count and (other / "pushes.json").is_file():
+            directory = other
+            break
     if not directory.exists() and _sim_available() and _shape_yaml() is not None:
         exe = shutil.which("pushcell") or str(Path(sys.executable).with_name("pushcell"))
         cmd = [exe, "sim", "pushes", "--shape", str(_shape_yaml()), "--scenario", "mixed", "--count", str(count)]
@@ -63,7 +70,8 @@ def load_bench_trials(count: int, seed: int = 7) -> tuple[list, str]:
         print(f"bench predictor: generating {count} simulated pushes into {directory}", file=sys.stderr)
         subprocess.run(cmd, check=True, stdout=sys.stderr)
     if (directory / "pushes.json").is_file() and len(find_trial_bags(directory)) >= count:
-        trials = load_trials(directory)[:count]
+        bags = find_trial_bags(directory)
+        trials = load_trials(directory)[:count] if len(bags) == count else [read_trial(b) for b in bags[:count]]
         return trials, f"sim_bridge 'pushcell sim pushes --scenario mixed' x{len(trials)} (standard polyflap)"
     from poe_predictor.synthetic_pushes import generate_pushes
 
@@ -73,12 +81,13 @@ def load_bench_trials(count: int, seed: int = 7) -> tuple[list, str]:
 def _time_predictions(predictor, trials) -> dict:
     from poe_predictor.metrics import trajectory_errors
 
-    per_push, per_step, errors = [], [], []
+    per_push, per_step, cpu_step, errors = [], [], [], []
     for trial in trials:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         prediction = predictor.predict(trial.shape, trial.object_poses[0], trial.finger_stamps_ns, trial.finger_poses)
         seconds = time.perf_counter() - start
         steps = len(trial.finger_poses) - 1
+        cpu_step.append(1000.0 * (time.process_time() - cpu) / steps)
         per_push.append(1000.0 * seconds * 150.0 / steps)
         per_step.append(1000.0 * seconds / steps)
         e = trajectory_errors(trial.object_poses, prediction.object_poses, trial.shape, num_points=300)
@@ -87,6 +96,7 @@ def _time_predictions(predictor, trials) -> dict:
     return {
         "ms_per_step_median": float(np.median(per_step)),
         "ms_per_push_median": float(np.median(per_push)),
+        "cpu_ms_per_step_median": float(np.median(cpu_step)),
         "E_av": float(err[0]),
         "E_f": float(err[1]),
         "pushes": len(trials),
@@ -172,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(results.get(method), dict) and "ms_per_step_median" in results[method]:
             results[f"{method}_ms_per_step_median"] = results[method]["ms_per_step_median"]
             results[f"{method}_ms_per_push_median"] = results[method]["ms_per_push_median"]
+            results[f"{method}_cpu_ms_per_step_median"] = results[method]["cpu_ms_per_step_median"]
     results["targets"] = TARGETS
     results["targets_met"] = {
         "poe_ms_per_step_median": results.get("poe_ms_per_step_median", float("inf"))

@@ -127,7 +127,9 @@ class PoEPredictor:
     feasibility of a part's motion near the ground) and with the global expert's narrow scale
     their few neighbours made spiky densities in the dimensions they cannot know, which vetoed
     true motions; so they get broader scales (a deviation from the thesis' one hand-tuned scale);
-    max_samples (cap per expert, None = all); touch_tolerance (m, Sec. 5.2.1); seed.
+    max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
+    4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
+    touch_tolerance (m, Sec. 5.2.1); seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -148,6 +150,7 @@ class PoEPredictor:
         local_bandwidth_scale: float = 1.0,
         shape_bandwidth_scale: float = 4.0,
         max_samples: int | None = None,
+        shape_max_samples: int | None = 20000,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
         seed: int = 0,
     ) -> None:
@@ -165,6 +168,7 @@ class PoEPredictor:
         self.local_bandwidth_scale = local_bandwidth_scale
         self.shape_bandwidth_scale = shape_bandwidth_scale
         self.max_samples = max_samples
+        self.shape_max_samples = shape_max_samples
         self.touch_tolerance = touch_tolerance
         self.seed = seed
 
@@ -185,6 +189,7 @@ class PoEPredictor:
         "local_bandwidth_scale",
         "shape_bandwidth_scale",
         "max_samples",
+        "shape_max_samples",
         "touch_tolerance",
         "seed",
     )
@@ -278,10 +283,13 @@ class PoEPredictor:
 
     def _store(self, samples: list[tuple[Array, Array]], rng: np.random.Generator) -> None:
         for expert, (y, z) in zip(self.experts_, samples):
+            cap = self.max_samples
             if isinstance(expert, ShapeExpert):
                 y, z = _limit_rest(y, z, self.rest_fraction, rng)
-            if self.max_samples is not None and len(y) > self.max_samples:
-                keep = np.sort(rng.choice(len(y), self.max_samples, replace=False))
+                if self.shape_max_samples is not None:
+                    cap = self.shape_max_samples if cap is None else min(cap, self.shape_max_samples)
+            if cap is not None and len(y) > cap:
+                keep = np.sort(rng.choice(len(y), cap, replace=False))
                 y, z = y[keep], z[keep]
             expert.fit_samples(y, z)
         z_all = self.experts_[0].kde.z_
