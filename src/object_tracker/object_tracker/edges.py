@@ -126,6 +126,36 @@ def search_edges(
     return offsets.astype(float), valid, centre.astype(float)
 
 
+@dataclass
+class TablePrior:
+    """Soft contact with the table (z = 0 in the world): the object's lowest vertex lies on it.
+
+    A pushed object slides, tips and topples about points on the table, so its lowest point
+    stays at z = 0; one pseudo-measurement (z of the lowest vertex, scaled to px) removes the
+    depth ambiguity of a single view, e.g. of a flange facing the camera. Off when the object is
+    clearly off the table (|z| > release). Not part of the thesis' tracker: an addition for the
+    single fixed camera.
+    """
+
+    world_from_camera: Array
+    vertices: Array  # body frame (V, 3)
+    px_per_m: float = 2000.0
+    weight_fraction: float = 0.1  # of the summed edge weights
+    release: float = 0.015
+
+    def row(self, camera_from_body: Array, edge_weight: float) -> tuple[Array, float, float] | None:
+        xc = self.vertices @ camera_from_body[:3, :3].T + camera_from_body[:3, 3]
+        rwc = self.world_from_camera[:3, :3]
+        z = xc @ rwc[2] + self.world_from_camera[2, 3]
+        low = int(np.argmin(z))
+        if abs(z[low]) > self.release:
+            return None
+        # d z / d xi = e_z^T R_wc [I, -[X]x]  (left perturbation in the camera frame)
+        a = rwc[2]
+        j = np.concatenate([a, np.cross(xc[low], a)]) * self.px_per_m
+        return j, float(z[low]) * self.px_per_m, self.weight_fraction * max(edge_weight, 1.0)
+
+
 def tukey_weights(residuals: Array, scale: float) -> Array:
     """Tukey biweight with c = 4.685 scale."""
     c = 4.685 * scale
@@ -142,11 +172,13 @@ def fit_pose(
     iterations: int = 5,
     min_scale: float = 0.6,
     basis: Array | None = None,
+    table: TablePrior | None = None,
 ) -> tuple[Array, Array, Array]:
     """Robust Gauss-Newton on se(3) of point-to-line distances.
 
     basis: optional (6, k) matrix; the update is restricted to twists basis @ a (camera frame),
     e.g. motions on the table plane for an object at rest.
+    table: optional contact prior, one extra residual (see TablePrior).
     Returns (camera_from_body, residuals (N,) at the result, weights (N,)).
     """
     pose = camera_from_body.copy()
@@ -171,11 +203,18 @@ def fit_pose(
         jx = np.column_stack([a, b, c])  # (N, 3)
         jw = np.cross(xc, jx)  # n^T J_pi (-[X]x) = (X x jx)^T
         jac = np.column_stack([jx, jw])
-        if basis is not None:
-            jac = jac @ basis
         jw_jac = jac * weights[:, None]
         h = jac.T @ jw_jac
         g = jw_jac.T @ residuals
+        if table is not None:
+            row = table.row(pose, weights.sum())
+            if row is not None:
+                j_t, r_t, w_t = row
+                h += w_t * np.outer(j_t, j_t)
+                g += w_t * j_t * r_t
+        if basis is not None:
+            h = basis.T @ h @ basis
+            g = basis.T @ g
         dim = h.shape[0]
         h += np.eye(dim) * (1e-9 + 1e-6 * np.trace(h) / dim)
         delta = -np.linalg.solve(h, g)

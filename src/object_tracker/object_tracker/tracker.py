@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from object_tracker.edges import EdgeImage, fit_pose, prepare_image, project_samples, search_edges
+from object_tracker.edges import EdgeImage, TablePrior, fit_pose, prepare_image, project_samples, search_edges
 from object_tracker.model import Camera, EdgeModel, body_symmetries
-from pushcell_common.rigid_body import Array, adjoint, se3_exp, se3_log, transform_inverse
+from pushcell_common.rigid_body import Array, adjoint, make_transform, se3_exp, se3_log, transform_inverse
 from pushcell_common.shapes import ObjectShape
 
 PriorFunction = Callable[[Array, float], Array]
@@ -55,6 +55,9 @@ class TrackerSettings:
     velocity_boosts: tuple[float, ...] = (1.7, 2.5)
     sample_spacing: float = 0.004
     velocity_damping: float = 0.9
+    table_weight: float = 0.1  # soft table contact (edges.TablePrior), 0 = off
+    resting_check_confidence: float = 0.95
+    resting_snap_deg: float = 12.0
 
 
 class EdgeTracker:
@@ -75,10 +78,16 @@ class EdgeTracker:
         self.settings = settings or TrackerSettings()
         self.model = EdgeModel(shape, spacing=self.settings.sample_spacing)
         self.symmetries = body_symmetries(shape)
+        self._rest_poses = shape.stable_resting_poses()
         # Table-plane twists (world v_x, v_y, omega_z about the world origin) in camera coordinates.
         world_basis = np.zeros((6, 3))
         world_basis[0, 0] = world_basis[1, 1] = world_basis[5, 2] = 1.0
         self._planar_basis = adjoint(self.camera_from_world) @ world_basis
+        self._table = (
+            TablePrior(self.world_from_camera, shape.vertices(), weight_fraction=self.settings.table_weight)
+            if self.settings.table_weight > 0
+            else None
+        )
         self.prior = prior
         self.pose: Array | None = None  # body in world
         self._previous: Array | None = None
@@ -159,6 +168,14 @@ class EdgeTracker:
                 best_pose, best_conf = pose, conf
             if best_conf >= self.settings.good_confidence and k >= (1 if prior_pose is not None else 0):
                 break
+        if best_conf < self.settings.resting_check_confidence:
+            # An object near one of its resting poses is usually lying on that face: try the
+            # pose snapped onto it, which undoes a slow drift into a spurious tilt.
+            snapped = self.snap_to_resting(best_pose)
+            if snapped is not None:
+                pose, conf = self.refine(image, snapped, planar_rounds=len(self.settings.radii) - 1)
+                if conf > best_conf + 0.01:
+                    best_pose, best_conf = pose, conf
         self.confidence = best_conf
         if best_conf < self.settings.lost_confidence:
             self._low_frames += 1
@@ -172,6 +189,29 @@ class EdgeTracker:
         self._low_frames = 0
         self._previous, self.pose = self.pose, best_pose
         return TrackResult(best_pose.copy(), best_conf, False)
+
+    def snap_to_resting(self, world_from_body: Array) -> Array | None:
+        """The nearest stable resting pose on the table (same yaw and centre-of-mass x, y) when
+        the pose is within resting_snap_deg of it, else None."""
+        rot = world_from_body[:3, :3]
+        best = None
+        for rest in self._rest_poses:
+            m = rot @ rest[:3, :3].T
+            yaw = np.arctan2(m[1, 0] - m[0, 1], m[0, 0] + m[1, 1])
+            c, s_ = np.cos(yaw), np.sin(yaw)
+            rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            candidate = rz @ rest[:3, :3]
+            tilt = _rotation_distance(make_transform(candidate, np.zeros(3)), world_from_body)
+            if best is None or tilt < best[0]:
+                best = (tilt, candidate, rest[2, 3])
+        if best is None or np.degrees(best[0]) > self.settings.resting_snap_deg:
+            return None
+        _, candidate, height = best
+        com = self.shape.center_of_mass()
+        com_world = rot @ com + world_from_body[:3, 3]
+        position = np.array([0.0, 0.0, height])
+        position[:2] = com_world[:2] - (candidate @ com)[:2]
+        return make_transform(candidate, position)
 
     def _region(self, poses: list[Array]) -> tuple[int, int, int, int] | None:
         """Image box around the object at the given world poses, with the search margin."""
@@ -240,6 +280,7 @@ class EdgeTracker:
                 proj.normals[valid],
                 iterations=s.iterations,
                 basis=self._planar_basis if round_index < planar_rounds else None,
+                table=self._table,
             )
         conf = self.score(image, pose_c)
         return self.world_from_camera @ pose_c, conf
