@@ -96,3 +96,27 @@ def test_empty_table_is_not_an_object(scene320):
     tracker = EdgeTracker(ts.FLAP, ts.camera_of(scene320), scene320.world_from_camera)
     result = tracker.initialize(image)
     assert result.pose is None and result.lost
+
+
+def test_loss_is_detected_and_the_object_redetected(scene320):
+    symmetries = body_symmetries(ts.FLAP)
+    before = ts.resting_pose(ts.FLAP, -0.03, 0.35, 0.2)
+    tracker = EdgeTracker(ts.FLAP, ts.camera_of(scene320), scene320.world_from_camera)
+    tracker.initialize(scene320.render(before, None), before)
+    assert not tracker.update(scene320.render(before, None)).lost
+    gone = scene320.render(make_transform(np.eye(3), [3.0, 3.0, -1.0]), None)
+    results = [tracker.update(gone) for _ in range(3)]
+    assert results[-1].lost and results[-1].pose is None
+    assert results[-1].confidence < tracker.settings.lost_confidence
+    # It comes back elsewhere (moved 5 cm, turned 40 degrees, now lying on its upright flange).
+    after = ts.resting_pose(ts.FLAP, 0.02, 0.36, 0.9, index=0)
+    image = scene320.render(after, None)
+    found = None
+    for _ in range(3):
+        result = tracker.update(image)
+        if result.pose is not None:
+            found = result
+            break
+    assert found is not None and found.redetected
+    mm, deg = ts.errors(found.pose, after, symmetries)
+    assert mm < 5.0 and deg < 5.0
