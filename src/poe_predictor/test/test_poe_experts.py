@@ -182,6 +182,7 @@ def test_shape_expert_learns_support_by_the_ground():
     expert = ShapeExpert("edge", ConditionalKDE()).fit_samples(y, z)
     for h, vz in ((0.0, 0.0), (0.06, -0.01)):
         cond = expert.kde.condition(np.array([h, 0.0, 0.0, 1.0]))
+        assert _integrate_6d([ExpertTerm(np.eye(6), cond)], rng) == pytest.approx(1.0, abs=0.05)
         grid = np.zeros((401, 6))
         grid[:, 2] = np.linspace(-0.02, 0.01, 401)
         dens = cond.log_density(grid)
