@@ -210,7 +210,8 @@ def local_frames(shape: ObjectShape, finger_t: Array, finger_t1: Array, object_t
     Both share the tangent axis x = the world up direction projected on the patch's tangent
     plane (falling back to the projected finger motion t -> t+1, then body x, when that
     projection vanishes, i.e. on horizontal faces), so the patch frames are defined by the
-    geometry, gravity and the action only, not by the object's identity. Vectorised over leading dims; finger_t, finger_t1, object_t are (...,4,4).
+    geometry, gravity and the action only, not by the object's identity. Vectorised over
+    leading dims; finger_t, finger_t1, object_t are (...,4,4).
     """
     a_t = as_matrices(finger_t)
     a_t1 = as_matrices(finger_t1)
