@@ -120,3 +120,15 @@ def test_loss_is_detected_and_the_object_redetected(scene320):
     assert found is not None and found.redetected
     mm, deg = ts.errors(found.pose, after, symmetries)
     assert mm < 5.0 and deg < 5.0
+
+
+def test_a_supplied_prior_pose_carries_a_jump(scene320):
+    start = ts.resting_pose(ts.FLAP, -0.03, 0.35, 0.2)
+    jumped = ts.resting_pose(ts.FLAP, 0.01, 0.37, 0.55)
+    tracker = EdgeTracker(ts.FLAP, ts.camera_of(scene320), scene320.world_from_camera)
+    tracker.initialize(scene320.render(start, None), start)
+    guess = make_transform(euler_to_matrix([0.0, 0.0, 0.03]) @ jumped[:3, :3], jumped[:3, 3] + [0.003, -0.002, 0.0])
+    result = tracker.update(scene320.render(jumped, None), prior_pose=guess)
+    assert result.pose is not None and not result.redetected
+    mm, deg = ts.errors(result.pose, jumped)
+    assert mm < 2.5 and deg < 1.5

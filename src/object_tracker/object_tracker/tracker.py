@@ -5,12 +5,16 @@
   applied again), or a pose supplied by a predictor through `update(..., prior_pose=...)` or a
   `prior` callable;
 - correction: moving edges (object_tracker.edges) in coarse-to-fine rounds of shrinking search
-  radius from the predicted pose;
-- hypotheses: when the prediction's confidence is not good, the previous pose and the
-  supplied prior are tried too and the best confidence wins (a small deterministic
-  particle set in place of BLORT's 150 random particles, for speed);
+  radius from the predicted pose, with a soft table-contact prior (edges.TablePrior: the
+  lowest vertex on z = 0), which removes the single view's depth ambiguity;
+- hypotheses: when the prediction's confidence is not good, the previous pose, the supplied
+  prior and faster extrapolations (an accelerating topple) are tried too and the best
+  confidence wins (a small deterministic particle set in place of BLORT's 150 random
+  particles, for speed); below `resting_check_confidence` the pose snapped onto the nearest
+  stable resting pose is tried as well (undoes slow drift into a spurious tilt);
 - confidence: the fraction of visible model edge samples with an image edge within 1.5 px of
-  the fitted projection (BLORT's thresholds read similarly: 0.5 good, 0.3 fair, 0.12 lost);
+  the fitted projection. It is not BLORT's likelihood, so the thresholds differ: 0.75 good,
+  0.5 lost (BLORT: 0.5 good, 0.3 fair, 0.12 lost);
 - loss: below `lost_confidence` for `lost_frames` frames the track is lost; every lost frame
   tries a re-detection with the resting-pose search (object_tracker.initialization) around the
   last known position, then anywhere on the table.

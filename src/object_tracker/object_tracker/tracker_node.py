@@ -11,6 +11,8 @@ Parameters:
   y down, z forward); the default is the cell's table camera (sim_bridge's default view).
 - auto_initialize (true): search for the object while there is no track.
 - world_frame ("world").
+- prior_topic (""): a PoseStamped topic of predicted object poses (e.g. from the predictor);
+  a prediction stamped within 0.1 s of an image is tried as a tracking hypothesis.
 - best_effort_images (false): subscribe to images best-effort (for a sensor-QoS camera driver);
   by default reliable, keeping only the newest image, like sim_bridge's publisher.
 
@@ -36,7 +38,7 @@ from object_tracker.model import Camera
 from object_tracker.tracker import EdgeTracker
 from push_interfaces.msg import ObjectShape as ObjectShapeMsg
 from push_interfaces.srv import InitTracker
-from pushcell_common.msg_conversions import matrix_to_pose_msg, pose_msg_to_vector
+from pushcell_common.msg_conversions import matrix_to_pose_msg, pose_msg_to_vector, stamp_to_ns
 from pushcell_common.rigid_body import is_unit_quaternion, make_transform, pose_vector_to_matrix
 from pushcell_common.ros_env import ensure_localhost_discovery
 from pushcell_common.shapes import ObjectShape, ShapeError
@@ -80,6 +82,7 @@ class TrackerNode(Node):
         self.declare_parameter("auto_initialize", True)
         self.declare_parameter("world_frame", "world")
         self.declare_parameter("best_effort_images", False)
+        self.declare_parameter("prior_topic", "")
         pose = [float(v) for v in self.get_parameter("camera_pose").value]
         if len(pose) != 7 or not is_unit_quaternion(pose[3:]):
             raise ValueError(f"camera_pose: expected x, y, z, qx, qy, qz, qw with a unit quaternion, got {pose}")
@@ -87,6 +90,7 @@ class TrackerNode(Node):
         self.auto_initialize = bool(self.get_parameter("auto_initialize").value)
         self.frame = str(self.get_parameter("world_frame").value)
         self.best_effort = bool(self.get_parameter("best_effort_images").value)
+        self.prior: tuple[int, np.ndarray] | None = None
         self.shape: ObjectShape | None = None
         self.camera: Camera | None = None
         self.tracker: EdgeTracker | None = None
@@ -104,6 +108,9 @@ class TrackerNode(Node):
         latest = QoSProfile(depth=1, reliability=reliability)
         self.create_subscription(Image, "/camera/image_raw", self.on_image, latest)
         self.create_service(InitTracker, "/tracker/initialize", self.on_initialize)
+        prior_topic = str(self.get_parameter("prior_topic").value)
+        if prior_topic:
+            self.create_subscription(PoseStamped, prior_topic, self.on_prior, 10)
         self.get_logger().info("tracker_node ready")
 
     # Inputs.
@@ -133,6 +140,19 @@ class TrackerNode(Node):
         ):
             self.camera = camera
             self.tracker = None
+
+    def on_prior(self, msg: PoseStamped) -> None:
+        """A predicted object pose (world) for the image with this stamp, e.g. from the predictor."""
+        vec = pose_msg_to_vector(msg.pose)
+        if not np.all(np.isfinite(vec)) or not is_unit_quaternion(vec[3:]):
+            self.get_logger().warning("prior pose rejected: not a finite pose with a unit quaternion")
+            return
+        self.prior = (stamp_to_ns(msg.header.stamp), pose_vector_to_matrix(vec))
+
+    def _prior_for(self, stamp_ns: int) -> np.ndarray | None:
+        if self.prior is None or abs(self.prior[0] - stamp_ns) > 100_000_000:
+            return None
+        return self.prior[1]
 
     def _ensure_tracker(self) -> str | None:
         """None when the tracker is ready, else why not."""
@@ -170,7 +190,7 @@ class TrackerNode(Node):
         elif tracker.pose is None:
             result = tracker.initialize(rgb)
         else:
-            result = tracker.update(rgb)
+            result = tracker.update(rgb, prior_pose=self._prior_for(stamp_to_ns(msg.header.stamp)))
         self.conf_pub.publish(Float64(data=float(result.confidence)))
         if result.pose is not None and not result.lost:
             out = PoseStamped()
