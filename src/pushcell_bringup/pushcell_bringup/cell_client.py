@@ -61,7 +61,7 @@ class CellClient:
 
         from push_interfaces.action import ExecuteTrajectory
         from push_interfaces.msg import ObjectShape as ObjectShapeMsg
-        from push_interfaces.srv import InitTracker, PlanPush, PredictPush, SpawnObject
+        from push_interfaces.srv import InitTracker, PlanPath, PlanPush, PredictPush, SpawnObject
 
         self._rclpy = rclpy
         self.node = rclpy.create_node(name)
@@ -90,6 +90,7 @@ class CellClient:
             "/sim/reset": self.node.create_client(Trigger, "/sim/reset"),
             "/tracker/initialize": self.node.create_client(InitTracker, "/tracker/initialize"),
             "/planner/plan_push": self.node.create_client(PlanPush, "/planner/plan_push"),
+            "/planner/plan_path": self.node.create_client(PlanPath, "/planner/plan_path"),
             "/predictor/predict_push": self.node.create_client(PredictPush, "/predictor/predict_push"),
             "/driver/stop": self.node.create_client(Trigger, "/driver/stop"),
         }
@@ -98,6 +99,7 @@ class CellClient:
             "SpawnObject": SpawnObject,
             "InitTracker": InitTracker,
             "PlanPush": PlanPush,
+            "PlanPath": PlanPath,
             "PredictPush": PredictPush,
             "ExecuteTrajectory": ExecuteTrajectory,
         }

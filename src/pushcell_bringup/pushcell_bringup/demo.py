@@ -42,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[3]
 LAUNCH_FILE = ROOT / "ros2_ws" / "launch" / "cell.yaml"
 TRAIN_SCENARIO = "front_orthogonal"
 STEP_NS = round(1e9 / 15)
+HOME_JOINTS = (0.0, -1.57, 1.57, 1.0, 0.0)  # finger above the push area (planner.home)
 
 
 class DemoError(RuntimeError):
@@ -118,12 +119,12 @@ class CellSupervisor:
 
     def __init__(self, launch_file: Path, env: dict[str, str], log_path: Path) -> None:
         self.log = log_path.open("w")
+        os.environ.update(env)  # before loading: the launch file expands ${PUSHCELL_MODEL} etc.
         specs = load_launch_file(launch_file)
         self.launcher = Launcher(specs, out=self.log, ready_timeout=120.0)
         self.died: list[tuple[str, int]] = []
         self.healthy = threading.Event()
         self._stop = threading.Event()
-        os.environ.update(env)
         self.launcher.start()
         self._thread = threading.Thread(target=self._watch, daemon=True)
         self._thread.start()
@@ -357,6 +358,11 @@ def _push(client, index: int, shape: ObjectShape, rng: np.random.Generator, out_
     client.sleep_sim(1.0)
     client.keep_images = False
     supervisor.check()
+    # Lift the arm back home, clear of the next object (the planner does not know about objects).
+    home = client.call(
+        "/planner/plan_path", types["PlanPath"].Request(goal_joints=list(HOME_JOINTS), execute=False), timeout_s=120.0
+    )
+    client.execute(home.trajectory, timeout_s=120.0)
     push_t0 = sent_ns + int(push_start_s * 1e9)
     targets = push_t0 + (steps - steps[0])
     tracked = align(*client.logs["tracked"].since(sent_ns), targets)
@@ -383,6 +389,11 @@ def _push(client, index: int, shape: ObjectShape, rng: np.random.Generator, out_
         "tracker_error_mm_mean": tracker_errors["E_av_m"] * 1000,
         "prediction_s": predict_s,
         "driver_max_tracking_error_rad": float(result.max_tracking_error),
+        "stamps_s": ((targets - targets[0]) * 1e-9).tolist(),
+        "predicted_poses": predicted.tolist(),
+        "tracked_poses": tracked.tolist(),
+        "true_poses": truth.tolist(),
+        "planned_finger_poses": finger_poses[idx].tolist(),
     }
     # Pictures.
     images = client.images()

@@ -70,13 +70,12 @@ def save_top_down(
 
     fig, ax = plt.subplots(figsize=(6, 6))
     ax.plot(finger[:, 0], finger[:, 1], "k--", lw=1, label="finger (planned)")
-    series = [(tracked, "tab:green", "tracked"), (predicted, "tab:red", "predicted")]
-    if truth is not None:
-        series.append((truth, "tab:blue", "ground truth"))
+    series = [] if truth is None else [(truth, "tab:blue", "ground truth", ":")]
+    series += [(tracked, "tab:green", "tracked", "-"), (predicted, "tab:red", "predicted", "-")]
     com = shape.center_of_mass()
-    for poses, colour, label in series:
+    for poses, colour, label, style in series:
         centres = transform_points(pose_vector_to_matrix(poses), com[None, :])[:, 0]
-        ax.plot(centres[:, 0], centres[:, 1], color=colour, lw=2, label=f"object centre ({label})")
+        ax.plot(centres[:, 0], centres[:, 1], color=colour, ls=style, lw=2, label=f"object centre ({label})")
         for pose, alpha in ((poses[0], 0.3), (poses[-1], 1.0)):
             corners = transform_points(pose_vector_to_matrix(pose), shape.vertices())
             hull = _convex_hull_2d(corners[:, :2])
