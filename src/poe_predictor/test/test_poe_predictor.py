@@ -163,23 +163,30 @@ def test_corrupt_truncated_and_mismatched_model_files_are_refused(poe_model, tmp
         load_model(tmp_path / "missing.npz")
 
 
-def _run(args, **kw):
-    return subprocess.run(PUSHCELL + args, capture_output=True, text=True, timeout=300, **kw)
+def _run(args, capsys=None):
+    """The pushcell CLI: in-process when capsys is given (fast), else as a subprocess."""
+    if capsys is None:
+        return subprocess.run(PUSHCELL + args, capture_output=True, text=True, timeout=300)
+    from pushcell_common.cli import main
+
+    code = main(args)
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, out.out, out.err)
 
 
 @pytest.mark.slow
-def test_cli_train_predict_evaluate_with_the_example_bags(train_trials, tmp_path):
+def test_cli_train_predict_evaluate_with_the_example_bags(train_trials, tmp_path, capsys):
     bags = tmp_path / "bags"
-    for trial in train_trials[:40]:
+    for trial in train_trials[:30]:
         write_trial(bags / trial.name, trial)
     model = tmp_path / "model.npz"
     r = _run(["train", "--bags", str(bags), "--method", "poe", "--out", str(model)])
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout.strip().splitlines()[-1])["trials"] == 40
+    assert json.loads(r.stdout.strip().splitlines()[-1])["trials"] == 30
 
     # The example bags (an independent writer): read and predicted, one directory of them.
     out = tmp_path / "predicted"
-    r = _run(["predict", "--model", str(model), "--bag", str(EXAMPLES), "--out", str(out)])
+    r = _run(["predict", "--model", str(model), "--bag", str(EXAMPLES), "--out", str(out)], capsys)
     assert r.returncode == 0, r.stderr
     for source in find_trial_bags(EXAMPLES):
         original = read_trial(source)
@@ -189,7 +196,7 @@ def test_cli_train_predict_evaluate_with_the_example_bags(train_trials, tmp_path
         assert np.allclose(predicted.finger_poses, original.finger_poses)
         assert predicted.shape == original.shape
 
-    r = _run(["evaluate", "--model", str(model), "--bags", str(EXAMPLES), "--points", "200", "--no-cache"])
+    r = _run(["evaluate", "--model", str(model), "--bags", str(EXAMPLES), "--points", "200", "--no-cache"], capsys)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert summary["trials"] == 3 and np.isfinite(summary["E_av"]) and np.isfinite(summary["E_f"])
@@ -208,7 +215,9 @@ def test_cli_train_predict_evaluate_with_the_example_bags(train_trials, tmp_path
     note = store.types["std_msgs/msg/String"](data="copied through")
     extra = ExtraTopic("/notes", "std_msgs/msg/String", [(int(request.finger_stamps_ns[0]), note)])
     write_trial(tmp_path / "request", request_only, extra_topics=[extra])
-    r = _run(["predict", "--model", str(model), "--bag", str(tmp_path / "request"), "--out", str(tmp_path / "pred1")])
+    r = _run(
+        ["predict", "--model", str(model), "--bag", str(tmp_path / "request"), "--out", str(tmp_path / "pred1")], capsys
+    )
     assert r.returncode == 0, r.stderr
     predicted = read_trial(tmp_path / "pred1")
     assert predicted.has_object_trajectory
@@ -219,8 +228,11 @@ def test_cli_train_predict_evaluate_with_the_example_bags(train_trials, tmp_path
     assert notes == ["copied through"]
 
     # Bad input names the problem.
-    r = _run(["train", "--bags", str(bags), "--method", "nope", "--out", str(tmp_path / "x.npz")])
+    r = _run(["train", "--bags", str(bags), "--method", "nope", "--out", str(tmp_path / "x.npz")], capsys)
     assert r.returncode == 2 and "unknown method 'nope'" in r.stderr
     (tmp_path / "broken.npz").write_bytes(b"\x00" * 10)
-    r = _run(["predict", "--model", str(tmp_path / "broken.npz"), "--bag", str(EXAMPLES), "--out", str(tmp_path / "o")])
+    r = _run(
+        ["predict", "--model", str(tmp_path / "broken.npz"), "--bag", str(EXAMPLES), "--out", str(tmp_path / "o")],
+        capsys,
+    )
     assert r.returncode == 2 and "broken.npz" in r.stderr
