@@ -356,7 +356,14 @@ class PoEPredictor:
         *,
         num_modes: int = 0,
     ) -> Prediction:
-        """Open-loop prediction of the object poses (T,7) at the finger stamps from the initial pose."""
+        """Open-loop prediction of the object poses (T,7) at the finger stamps from the initial pose.
+
+        log_densities: 0.0 for the initial pose and for approach-phase steps (the object rests,
+        Sec. 5.2.1), the maximised log product density for contact steps, NaN where no expert
+        had samples (the object is then kept at rest). num_modes > 0 adds up to that many
+        alternative trajectories branching at the steps with the strongest second mode of the
+        product (e.g. tip versus topple), weighted by that mode's share of the two densities.
+        """
         self._check_fitted()
         pose0, _stamps, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
         if shape.kind != self.shape_kind_:
