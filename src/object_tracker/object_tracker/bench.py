@@ -63,8 +63,8 @@ def pose_errors(estimate: np.ndarray, truth: np.ndarray, symmetries: list[np.nda
     return best
 
 
-def run_sequence(seq, width: int, height: int, source: str) -> dict:
-    renderer = make_renderer(seq.shape, width, height, source)
+def run_sequence(seq, width: int, height: int, source: str, noise_std: float = 0.0) -> dict:
+    renderer = make_renderer(seq.shape, width, height, source, noise_std)
     try:
         renderer.render_sequence(seq)
         camera = Camera.from_camera_info(renderer.camera_info())
@@ -106,6 +106,7 @@ def run_sequence(seq, width: int, height: int, source: str) -> dict:
         "_rot": rot_a,
         "_times": times,
         "_wall": np.array(wall),
+        "_rot_identity": np.array(rot_identity, float),
     }
     if seq.topple_end_index is None:
         seq.topple_end_index = topple_end_index(seq.object_poses, seq.rate_hz)
@@ -136,8 +137,10 @@ def topple_end_index(poses: np.ndarray, rate_hz: float, fast_deg_s: float = 90.0
     return None
 
 
-def run_initialisation(shape: ObjectShape, trials: int, width: int, height: int, source: str, seed: int) -> dict:
-    renderer = make_renderer(shape, width, height, source)
+def run_initialisation(
+    shape: ObjectShape, trials: int, width: int, height: int, source: str, seed: int, noise_std: float = 0.0
+) -> dict:
+    renderer = make_renderer(shape, width, height, source, noise_std)
     rng = np.random.default_rng(seed)
     rests = shape.stable_resting_poses()
     symmetries = body_symmetries(shape)
@@ -182,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--placements", type=int, default=None, help="initialisation trials (default 50, quick 10)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--noise-std", type=float, default=0.0, help="pixel noise of the sim camera (0-255 units)")
     parser.add_argument(
         "--sim-pushes", type=int, default=None, help="physics pushes of sim_bridge to add (default 4, quick 2)"
     )
@@ -194,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     if pushes > 0 and args.source != "pybullet" and sim_bridge_available():
         sequences += sim_push_sequences(pushes, seed=args.seed, scenario="mixed")
     for seq in sequences:
-        res = run_sequence(seq, args.width, args.height, args.source)
+        res = run_sequence(seq, args.width, args.height, args.source, args.noise_std)
         per_seq[seq.name] = res
         print(
             f"{seq.name}: {res['frames']} frames, pos {res['pos_err_mm_mean']:.2f} mm mean "
@@ -209,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     lost = sum(r["frames_lost"] for r in per_seq.values())
     static = float(np.mean([r["static_pos_err_mm_mean"] for r in per_seq.values()]))
     init = run_initialisation(
-        ObjectShape.standard_polyflap(), placements, args.width, args.height, args.source, args.seed
+        ObjectShape.standard_polyflap(), placements, args.width, args.height, args.source, args.seed, args.noise_std
     )
     print(f"initialisation (standard polyflap): {init}", flush=True)
     box_init = run_initialisation(
@@ -219,11 +223,12 @@ def main(argv: list[str] | None = None) -> int:
         args.height,
         args.source,
         args.seed + 1,
+        args.noise_std,
     )
     print(f"initialisation (box): {box_init}", flush=True)
     topple = [r.get("topple_recovery_s") for r in per_seq.values() if "topple_recovery_s" in r]
     wall = np.concatenate([r["_wall"] for r in per_seq.values()])
-    rot_identity = float(np.mean([r["rot_err_deg_mean_without_symmetry"] for r in per_seq.values()]))
+    rot_identity = float(np.nanmean(np.concatenate([r["_rot_identity"] for r in per_seq.values()])))
     source = args.source if args.source != "auto" else ("sim" if sim_bridge_available() else "pybullet")
     pos_mean = float(np.nanmean(pos))
     summary = {
@@ -231,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         "quick": bool(args.quick),
         "renderer": "sim_bridge.camera.TableCamera" if source == "sim" else "object_tracker.scenes.TableSceneRenderer",
         "resolution": [args.width, args.height],
+        "noise_std": args.noise_std,
         "rate_hz": 15.0,
         "frames": frames,
         "pos_err_mm_mean": round(pos_mean, 3),

@@ -445,11 +445,16 @@ def sim_bridge_available() -> bool:
     return True
 
 
-def make_renderer(shape: ObjectShape, width: int = 640, height: int = 480, source: str = "auto"):
+def make_renderer(
+    shape: ObjectShape, width: int = 640, height: int = 480, source: str = "auto", noise_std: float = 0.0
+):
     """A scene renderer: source "sim" (sim_bridge's camera and world), "pybullet" (this module's
-    own scene) or "auto" (the sim when it is installed)."""
+    own scene) or "auto" (the sim when it is installed). noise_std: Gaussian pixel noise of the
+    sim camera (intensity units; sim only)."""
     if source == "sim" or (source == "auto" and sim_bridge_available()):
-        return SimBridgeSceneRenderer(shape, width, height)
+        return SimBridgeSceneRenderer(shape, width, height, noise_std=noise_std, seed=0)
+    if noise_std > 0:
+        raise ValueError("noise_std: only the sim_bridge camera adds noise")
     return TableSceneRenderer(shape, width, height)
 
 
