@@ -94,6 +94,10 @@ class PathPlanner:
     def _edges_free(self, a: Array, b: Array) -> Array:
         return self.collision.edges_free(a, b, self._step, self._skin)
 
+    def _segment_free(self, a: Array, b: Array) -> bool:
+        """One local path by the binary method (Sec. 4.4.2.5): stops at the first collision found."""
+        return self.collision.segment_free(a, b, "binary", self._step, self._skin, block=32)
+
     # -- cost terms (Eqs. 4.71-4.73) -------------------------------------------------------------
     def _poses(self, q: Array) -> tuple[Array, Array]:
         tool = self.chain.forward_kinematics(q)
@@ -167,7 +171,7 @@ class PathPlanner:
                 if (via, node) in bad:
                     continue
                 # Lazy collision check of the edge via -> node ("collides(n, j)").
-                if not bool(self._edges_free(vertices[via][None], vertices[node][None])[0]):
+                if not self._segment_free(vertices[via], vertices[node]):
                     bad.add((via, node))
                     continue
             closed[node] = True
@@ -207,9 +211,11 @@ class PathPlanner:
         keep = [0]
         i = 0
         while i < len(path) - 1:
-            later = np.arange(i + 1, len(path))
-            free = self._edges_free(np.repeat(path[i][None], len(later), axis=0), path[later])
-            j = int(later[np.flatnonzero(free)].max()) if free.any() else i + 1
+            j = i + 1
+            for cand in range(len(path) - 1, i + 1, -1):  # farthest first, binary checks stop early
+                if self._segment_free(path[i], path[cand]):
+                    j = cand
+                    break
             keep.append(j)
             i = j
         return path[keep]
