@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         )
         if "sim_nominal" in s["methods"] and exp.test is not None:
             notes.setdefault(exp_id, []).append(
-                f"sim_nominal: nominal trial i of {trials.pool_dir_name(exp.train, train_count)} replays the push "
+                f"sim_nominal: nominal trial i of {Path(train_dir).name} replays the push "
                 f"of reality trial i (same seed and index)"
             )
         results = runner.execute(units, jobs=jobs, scheduler=args.scheduler, label=f"exp {exp_id}")
