@@ -8,7 +8,8 @@
    and start poses, an end tilt that reaches the end pose, both collision free, with the smallest
    change between them (a constant tilt whenever one works; otherwise the tilt varies along the
    push with the same profile as the position), ties broken by the joint-limit margin or by the
-   tilt of a requested orientation. The chosen tilts are reported.
+   tilt of a requested orientation (which is also tried as a candidate). The chosen tilts are
+   reported.
 2. Approach movement: the path planner (collision checked, skin) to a pre-push pose
    `approach_height` above the push start, then a straight descent to the start pose.
 3. Forward push: a straight workspace line from a minimum-jerk velocity profile (Eq. 4.74), turned
@@ -141,7 +142,10 @@ class PushPlanner:
 
         starts: list[tuple[float, Array, Array]] = []
         ends: list[tuple[float, Array]] = []
-        for tilt_deg in c.tilts_deg:
+        candidates = list(c.tilts_deg)
+        if preferred_tilt is not None and -90.0 <= np.degrees(preferred_tilt) <= 90.0:
+            candidates = sorted({*candidates, round(float(np.degrees(preferred_tilt)), 3)}, reverse=True)
+        for tilt_deg in candidates:
             tilt = np.radians(tilt_deg)
             q_pre, _ = self._ik_free(self._goal(pre, tilt), seed_q, self.planner.collision)
             if q_pre is not None:
@@ -154,8 +158,7 @@ class PushPlanner:
         if not starts or not ends:
             where = "start (with the pre-push pose above it)" if not starts else "end"
             raise PlanningError(
-                f"push not reachable: no finger tilt in {list(c.tilts_deg)} deg reaches the push {where} "
-                "without collision"
+                f"push not reachable: no finger tilt in {candidates} deg reaches the push {where} without collision"
             )
         pairs = []
         for t0, q_pre, q_start in starts:
