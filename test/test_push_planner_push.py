@@ -104,3 +104,12 @@ def test_start_configuration_outside_limits_is_refused(pusher):
         np.array([0.0, 1.0, 1.0, 0.0, 0.0]), np.array([0.1, 0.33, 0.04]), np.array([-1.0, 0, 0]), 0.2, 2.0
     )
     assert not plan.success and "outside the joint limits" in plan.message
+
+
+def test_requested_finger_tilt_is_used_when_reachable(pusher):
+    start = np.array([0.10, 0.33, 0.04])
+    requested = finger_orientation(start, np.radians(65.0))
+    plan = pusher.plan(HOME, start, np.array([-1.0, 0.0, 0.0]), 0.2, 2.5, preferred_rotation=requested, seed=0)
+    assert plan.success, plan.message
+    assert np.degrees(plan.tilt) == pytest.approx(65.0)
+    assert "requested 65 deg" in plan.message
