@@ -144,3 +144,11 @@ def test_pose_error_small_angles():
     h = CHAIN.forward_kinematics(np.array([0.0, 0.0, 0.0, 0.0, 1e-7]))
     dp, dr = pose_error(h, g)
     assert dp < 1e-12 and dr == pytest.approx(1e-7, rel=1e-3)
+
+
+def test_shared_katana_closed_forms_match_the_chain():
+    q = random_q(200, 8)
+    assert np.abs(katana.wrist_point(q) - closed_form_wrist(q)).max() < 1e-12
+    assert np.abs(katana.finger_tip_point(q) - CHAIN.forward_kinematics(q)[:, :3, 3]).max() < 1e-12
+    assert np.allclose(katana.JOINT_LOWER, CHAIN.lower) and np.allclose(katana.JOINT_UPPER, CHAIN.upper)
+    assert katana.ENCODER_COUNTS_PER_REV.tolist() == [51200, 94976, 81408, 51200, 51200]
