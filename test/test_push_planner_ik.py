@@ -119,3 +119,18 @@ def test_dls_newton_baseline_converges_from_a_near_seed():
     q = np.array([0.4, -1.0, 1.0, 0.5, 0.3])
     r = DLSNewtonIK(CHAIN).solve(CHAIN.forward_kinematics(q), q + 0.05)
     assert r.success and r.position_error <= 1e-5
+
+
+def test_rotation_error_is_the_log_map_including_half_turns():
+    from push_planner.ik import _rotation_error
+    from pushcell_common.rigid_body import so3_exp, so3_log
+
+    rng = np.random.default_rng(3)
+    axes = rng.normal(size=(20, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0.0, 3.0, 19), [np.pi]])
+    current = so3_exp(axes * angles[:, None])
+    err = _rotation_error(current, np.eye(3))
+    # goal R* R^T = R^T for goal I: its rotation vector is minus the current one (up to the pi ambiguity).
+    assert np.allclose(err[:19], so3_log(np.swapaxes(current[:19], -1, -2)), atol=1e-9)
+    assert np.allclose(so3_exp(err[19]), current[19].T, atol=1e-9)

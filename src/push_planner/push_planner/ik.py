@@ -53,9 +53,10 @@ def _rotation_error(current: Array, goal: Array) -> Array:
     # Near pi the skew part vanishes: take the axis from the symmetric part.
     near_pi = (sin < 1e-6) & (cos < 0)
     if np.any(near_pi):
-        sym = 0.5 * (rel[near_pi] + np.swapaxes(rel[near_pi], -1, -2)) + np.eye(3) * 0.0
-        diag = np.clip((np.diagonal(sym, axis1=-2, axis2=-1) + 1.0) / 2.0, 0.0, None)
-        axis = np.sqrt(diag)
+        # At angle pi, R + I = 2 a a^T: its largest column is along the axis a.
+        plus = rel[near_pi] + np.eye(3)
+        col = np.argmax(np.linalg.norm(plus, axis=-2), axis=-1)
+        axis = np.take_along_axis(plus, col[:, None, None], axis=-1)[..., 0]
         axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
         out[near_pi] = axis * np.pi
     return out
