@@ -7,9 +7,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from pushcell_common.trial_bag import Trial
 
 from poe_predictor.metrics import evaluate_predictor
+from pushcell_common.trial_bag import Trial
 
 
 def k_fold_splits(n_trials: int, k: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
 from pushcell_common.rigid_body import Array, is_unit_quaternion, pose_vector_to_matrix, transform_points
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
