@@ -141,6 +141,8 @@ def render_prediction(path: Path, title: str, panels: list[dict[str, Any]]) -> b
                 ax.add_collection3d(Line3DCollection(segs, colors=[(0.1, 0.6, 0.1, shade)], linewidths=1.0))
                 points.append(corners)
         ax.plot(finger[:, 0], finger[:, 1], finger[:, 2], "b-", linewidth=1, label="finger")
+        ax.scatter(*finger[0, :3], color="b", marker="o", s=12)  # where the finger starts
+        ax.scatter(*finger[-1, :3], color="b", marker="x", s=16)  # and ends
         pts = np.vstack(points)
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         mid, span = (lo + hi) / 2, max(float((hi - lo).max()), 0.05) / 2
@@ -149,7 +151,11 @@ def render_prediction(path: Path, title: str, panels: list[dict[str, Any]]) -> b
         ax.set_zlim(max(0.0, mid[2] - span), max(0.0, mid[2] - span) + 2 * span)
         ax.set_title(f"{panel['method']}: {panel['trial']}\nE_av {panel['E_av']:.3f}", fontsize=9)
         ax.tick_params(labelsize=6)
-    fig.suptitle(title + "\nground truth solid (red), prediction wire frame (green); start, middle, end", fontsize=10)
+    fig.suptitle(
+        title + "\nground truth solid (red), prediction wire frame (green) at the start, middle and end; finger path "
+        "blue from o to x",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
