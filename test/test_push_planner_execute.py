@@ -10,7 +10,11 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from geometry_msgs.msg import PoseStamped
+
+from push_planner.kinematics import katana_chain
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -75,6 +79,8 @@ def test_plan_path_from_the_current_state_and_execute_it(ros_env, tmp_path):
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         client = node.create_client(PlanPath, "/planner/plan_path")
+        fingers: list = []
+        node.create_subscription(PoseStamped, "/finger/pose", fingers.append, 10)
         assert client.wait_for_service(timeout_sec=60.0), "".join(log)
         request = PlanPath.Request(goal_joints=GOAL, execute=True)  # start = current joint state
         deadline = time.monotonic() + 60.0
@@ -89,6 +95,16 @@ def test_plan_path_from_the_current_state_and_execute_it(ros_env, tmp_path):
         assert "driver:" in res.message
         assert res.trajectory.points[0].positions.tolist() == pytest.approx(HOME, abs=2e-3)
         assert res.trajectory.points[-1].positions.tolist() == pytest.approx(GOAL, abs=1e-9)
+        # /finger/pose: forward kinematics of the driver's joint states, now at the goal.
+        fingers.clear()
+        deadline = time.monotonic() + 30.0
+        while not fingers and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert fingers, "no /finger/pose published"
+        p = fingers[-1].pose.position
+        expected = katana_chain().forward_kinematics(np.array(GOAL))[:3, 3]
+        assert np.allclose([p.x, p.y, p.z], expected, atol=2e-3)
+        assert fingers[-1].header.frame_id == "world"
         node.destroy_node()
     finally:
         if context is not None:

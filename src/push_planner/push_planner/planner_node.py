@@ -1,7 +1,8 @@
 """planner_node: ROS 2 adapter of the push_planner library.
 
 Services /planner/plan_path (push_interfaces/srv/PlanPath) and /planner/plan_push
-(push_interfaces/srv/PlanPush); the current configuration comes from /joint_states; with
+(push_interfaces/srv/PlanPush); the current configuration comes from /joint_states, whose
+forward kinematics (finger frame A) it publishes on /finger/pose; with
 `execute` the result goes to the driver's /driver/execute_trajectory action. Weights, limits and
 obstacles are ROS parameters declared up front. Malformed or infeasible requests are answered
 with success = false and a reason; the node keeps serving.
@@ -60,6 +61,8 @@ PARAMETERS: dict[str, object] = {
     "push.control_period": 0.04,
     "push.max_line_error": 0.001,
     "execute_timeout_s": 120.0,
+    # Publish the finger frame A (forward kinematics of /joint_states) on /finger/pose.
+    "publish_finger_pose": True,
 }
 
 
@@ -189,6 +192,9 @@ def main(args: list[str] | None = None) -> None:
             self._plan_lock = threading.Lock()
             self._joints: np.ndarray | None = None
             group = ReentrantCallbackGroup()
+            self._finger_pub = (
+                self.create_publisher(PoseStamped, "/finger/pose", 10) if params["publish_finger_pose"] else None
+            )
             self.create_subscription(JointState, "/joint_states", self._on_joint_state, 10, callback_group=group)
             self.create_service(PlanPath, "/planner/plan_path", self._plan_path, callback_group=group)
             self.create_service(PlanPush, "/planner/plan_push", self._plan_push, callback_group=group)
@@ -203,8 +209,18 @@ def main(args: list[str] | None = None) -> None:
             index = {n: i for i, n in enumerate(msg.name)}
             if not all(n in index for n in self.chain.joint_names) or len(msg.position) < len(msg.name):
                 return
+            joints = np.array([msg.position[index[n]] for n in self.chain.joint_names], dtype=float)
             with self._lock:
-                self._joints = np.array([msg.position[index[n]] for n in self.chain.joint_names], dtype=float)
+                self._joints = joints
+            if self._finger_pub is not None:
+                finger = self.chain.forward_kinematics(joints)
+                pose = PoseStamped()
+                pose.header.stamp, pose.header.frame_id = msg.header.stamp, "world"
+                p, q = finger[:3, 3], matrix_to_quat(finger[:3, :3])
+                pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in p)
+                o = pose.pose.orientation
+                o.x, o.y, o.z, o.w = (float(v) for v in q)
+                self._finger_pub.publish(pose)
 
         def _start(self, requested: list[float] | np.ndarray) -> np.ndarray:
             arr = np.asarray(requested, dtype=float)
