@@ -126,7 +126,12 @@ class PoEPredictor:
     the local and shape experts know only part of the motion (impenetrability at the patch,
     feasibility of a part's motion near the ground) and with the global expert's narrow scale
     their few neighbours made spiky densities in the dimensions they cannot know, which vetoed
-    true motions; so they get broader scales (a deviation from the thesis' one hand-tuned scale);
+    true motions. Measured on simulated pushes (mixed scenario), what works is a narrow local
+    expert (local_bandwidth_scale 0.3: its constraint on the patch's normal motion is then sharp)
+    with many neighbours (local_max_neighbours 256: smooth in the dimensions it cannot know),
+    and broad shape experts (shape_bandwidth_scale 12). Separate scales per expert are a
+    deviation from the thesis' one hand-tuned scale; local_max_neighbours and
+    shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
     touch_tolerance (m, Sec. 5.2.1); seed.
@@ -147,8 +152,10 @@ class PoEPredictor:
         mean_shift_steps: int = 4,
         refine_members: int = 4,
         rest_fraction: float = 0.2,
-        local_bandwidth_scale: float = 1.0,
-        shape_bandwidth_scale: float = 4.0,
+        local_bandwidth_scale: float = 0.3,
+        shape_bandwidth_scale: float = 12.0,
+        local_max_neighbours: int | None = 256,
+        shape_max_neighbours: int | None = None,
         max_samples: int | None = None,
         shape_max_samples: int | None = 20000,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
@@ -167,6 +174,8 @@ class PoEPredictor:
         self.rest_fraction = rest_fraction
         self.local_bandwidth_scale = local_bandwidth_scale
         self.shape_bandwidth_scale = shape_bandwidth_scale
+        self.local_max_neighbours = local_max_neighbours
+        self.shape_max_neighbours = shape_max_neighbours
         self.max_samples = max_samples
         self.shape_max_samples = shape_max_samples
         self.touch_tolerance = touch_tolerance
@@ -188,6 +197,8 @@ class PoEPredictor:
         "rest_fraction",
         "local_bandwidth_scale",
         "shape_bandwidth_scale",
+        "local_max_neighbours",
+        "shape_max_neighbours",
         "max_samples",
         "shape_max_samples",
         "touch_tolerance",
@@ -217,8 +228,12 @@ class PoEPredictor:
         for expert in experts:
             if isinstance(expert, ShapeExpert):
                 expert.kde.bandwidth_scale = self.shape_bandwidth_scale
+                if self.shape_max_neighbours is not None:
+                    expert.kde.max_neighbours = self.shape_max_neighbours
             elif isinstance(expert, LocalExpert):
                 expert.kde.bandwidth_scale = self.local_bandwidth_scale
+                if self.local_max_neighbours is not None:
+                    expert.kde.max_neighbours = self.local_max_neighbours
         return experts
 
     # Learning.
