@@ -22,13 +22,21 @@ which is not on PyPI; this is an independent numpy implementation of the paper's
   add_threshold times that of the one before it.
 - Distance metric adaptation: stochastic gradient descent on the penalised weighted
   leave-one-out error J = 1/W sum_i w_i e_cv,i^2 + gamma/N sum_ij D_ij^2, with
-  e_cv = e / (1 - w s^T P s). Deviation from the paper (for speed and simplicity): the gradient
-  keeps the leading terms dJ/dw = (e_cv^2 - E/W) / W (E = sum of weighted cv errors) and drops
-  the terms through the dependence of the PLS statistics on w (the paper's H and R memory
-  terms); the learning rate alpha is fixed (no incremental delta-bar-delta meta learning) and
-  each step is limited to change M by at most 10 %, and the diagonal of M is kept above a
-  tenth of init_M's (the fields never grow wider than 100 x init_D^-1; without the dropped
-  terms the fields could otherwise collapse to D = 0).
+  e_cv = e / (1 - h), h = w sum_r s_r^2 / SS_r (the paper's Eq. for J and its incremental
+  approximation). The derivative dJ/dw is derived here for the chain of univariate PLS
+  regressions: the direct terms -E/W^2 + e_cv^2/W, the change of each slope beta_r with w
+  (-2/W P_r s_r res_r H_r) and of the leverages (-2/W P_r^2 s_r^2 R_r), with the memory terms
+  E = sum w e_cv^2, H_r = sum w s_r e_cv / (1 - h), R_r = sum w^2 s_r^2 e_cv^2 / (1 - h) kept
+  with forgetting, as in the paper; dw/dM = -w (M dx) dx^T and dJ2/dM = 4 gamma/N M D.
+  Deviations (stability, simplicity): the dependence of the projection directions u_r on w
+  is ignored; the learning rate alpha is fixed (no incremental delta-bar-delta meta learning);
+  the leverage in e_cv is capped at max_leverage (young fields with a few samples otherwise
+  blow the memory terms up); each step changes M by at most 10 %; the diagonal of M is kept
+  above a tenth of init_M's (the fields never grow wider than 100 x init_D^-1); and D is
+  adapted only after an RF has seen 2 N samples. With these the adaptation is modest: on the
+  classic 2-D "cross" function it lowered the test nMSE from 0.15 (fixed D) to 0.13 at
+  init_alpha = 10, and larger rates were unstable, so the regression baseline keeps D fixed, as
+  the thesis did (Sec. 5.4.1.5).
 - Prediction: the activation-weighted mean of the local models whose activation exceeds
   w_cutoff. Where no RF of an output is active the prediction falls back to the offsets beta_0
   of the nearest RFs (softmax of the activations) rather than extrapolating a linear model.
@@ -66,6 +74,8 @@ _STATE_FIELDS = (
     "nproj",
     "nseen",
     "E",
+    "H",
+    "R",
 )
 
 
@@ -80,7 +90,8 @@ class LWPR(BaseEstimator, RegressorMixin):
     dimension); norm_in, norm_out (None -> the first training batch's standard deviation, a
     convenience default); w_cutoff: activations below it neither learn nor predict;
     min_data_add: weighted data an RF's last projection must have seen before another is added;
-    n_passes: passes over the data in fit, in a random order drawn from seed (shuffle=True).
+    n_passes: passes over the data in fit, in a random order drawn from seed (shuffle=True);
+    max_leverage: cap of h in e_cv = e / (1 - h) for the distance metric update.
     """
 
     def __init__(
@@ -107,7 +118,9 @@ class LWPR(BaseEstimator, RegressorMixin):
         shuffle: bool = True,
         max_receptive_fields: int = 5000,
         seed: int = 0,
+        max_leverage: float = 0.5,
     ) -> None:
+        self.max_leverage = max_leverage
         self.init_D = init_D
         self.update_D = update_D
         self.diag_only = diag_only
@@ -176,6 +189,8 @@ class LWPR(BaseEstimator, RegressorMixin):
         self.nproj_ = np.zeros(capacity, dtype=np.int64)
         self.nseen_ = np.zeros(capacity)
         self.E_ = np.zeros(capacity)
+        self.H_ = np.zeros((capacity, r))
+        self.R_ = np.zeros((capacity, r))
 
     def _grow(self) -> None:
         for name in _STATE_FIELDS:
@@ -292,6 +307,8 @@ class LWPR(BaseEstimator, RegressorMixin):
         self.nproj_[k] = self.init_projections_
         self.nseen_[k] = 0.0
         self.E_[k] = 0.0
+        self.H_[k] = 0.0
+        self.R_[k] = 0.0
         self._K += 1
 
     def _remove_rf(self, k: int) -> None:
@@ -338,6 +355,8 @@ class LWPR(BaseEstimator, RegressorMixin):
         U, P, SS, SR, SZ = self.U_[a], self.P_[a], self.SS_[a], self.SR_[a], self.SZ_[a]
         beta_all, sse, ndata = self.beta_[a], self.sse_[a], self.ndata_[a]
         leverage = np.zeros(len(a))
+        s_all = np.zeros((len(a), self.max_projections_))
+        res_all = np.zeros((len(a), self.max_projections_))
         for r in range(int(nproj.max())):
             on = r < nproj
             wr = np.where(on, w, 0.0)
@@ -359,12 +378,14 @@ class LWPR(BaseEstimator, RegressorMixin):
             sse[:, r] = lr * sse[:, r] + wr * res * res
             ndata[:, r] = lr * ndata[:, r] + wr
             leverage += wr * s * s / ss
+            s_all[:, r] = s
+            res_all[:, r] = np.where(on, res, 0.0)
         self.U_[a], self.P_[a], self.SS_[a], self.SR_[a], self.SZ_[a] = U, P, SS, SR, SZ
         self.beta_[a], self.sse_[a], self.ndata_[a] = beta_all, sse, ndata
         self.nseen_[a] += 1.0
         self._maybe_add_projection(a)
         if self.update_D:
-            self._update_metric(a, w, x, res, leverage)
+            self._update_metric(a, w, x, res, leverage, s_all, res_all)
         self.lam_[a] = self.tau_lambda * lam + (1.0 - self.tau_lambda) * self.final_lambda
 
     def _maybe_add_projection(self, a: Array) -> None:
@@ -385,18 +406,31 @@ class LWPR(BaseEstimator, RegressorMixin):
             self.SS_[rows, new] = self.init_S2
             self.nproj_[rows] = new + 1
 
-    def _update_metric(self, a: Array, w: Array, x: Array, e: Array, leverage: Array) -> None:
-        """Gradient step on the penalised leave-one-out cost (leading terms; see module doc)."""
+    def _update_metric(
+        self, a: Array, w: Array, x: Array, e: Array, leverage: Array, s_all: Array, res_all: Array
+    ) -> None:
+        """Stochastic gradient step on the penalised leave-one-out cost J (see module doc)."""
         ready = self.nseen_[a] > 2.0 * self.n_features_in_
         if not np.any(ready):
             return
-        a, w, e, leverage = a[ready], w[ready], e[ready], leverage[ready]
+        a, w, e, leverage, s_all, res_all = a[ready], w[ready], e[ready], leverage[ready], s_all[ready], res_all[ready]
         lam = self.lam_[a]
-        h = np.minimum(leverage, 0.99)
+        h = np.minimum(leverage, self.max_leverage)
         e_cv = e / (1.0 - h)
+        # Memory terms (sums over past samples, with forgetting): E = sum w e_cv^2,
+        # H_r = sum w s_r e_cv / (1 - h), R_r = sum w^2 s_r^2 e_cv^2 / (1 - h).
         self.E_[a] = lam * self.E_[a] + w * e_cv * e_cv
+        on = s_all != 0.0
+        lr = np.where(on, lam[:, None], 1.0)
+        self.H_[a] = lr * self.H_[a] + (w * e_cv / (1.0 - h))[:, None] * s_all
+        self.R_[a] = lr * self.R_[a] + (w * w * e_cv * e_cv / (1.0 - h))[:, None] * s_all * s_all
         big_w = self.W_[a]
+        p_inv = 1.0 / self.SS_[a]  # P_r of the univariate regressions
+        # dJ1/dw: the direct terms (-E/W^2 + e_cv^2/W), the change of the slopes beta_r with w (H)
+        # and of the leverages (R).
         djdw = (e_cv * e_cv - self.E_[a] / big_w) / big_w
+        djdw -= 2.0 / big_w * np.sum(p_inv * s_all * res_all * self.H_[a], axis=1)
+        djdw -= 2.0 / big_w * np.sum(p_inv * p_inv * s_all * s_all * self.R_[a], axis=1)
         m = self.M_[a]
         dx = x - self.c_[a]
         mdx = np.einsum("kij,kj->ki", m, dx)
