@@ -45,41 +45,46 @@ class ProductDensity:
 
     Term k is a Gaussian mixture sum_i w_ki N(M_k xi; Z_ki, diag(h_k^2)). With A_k = diag(1/h_k) M_k
     every term's exponent is linear in xi apart from ||A_k xi||^2, so a batch of candidates costs
-    two matrix products and one log-sum-exp over the padded (terms x neighbours) kernel table.
+    two matrix products and one segmented log-sum-exp over the kernel table (terms side by side,
+    each with its own number of neighbours).
     """
 
     def __init__(self, terms: list[ExpertTerm]) -> None:
         self.terms = terms
         k = len(terms)
-        m = max(len(t.conditional.weights) for t in terms)
         a = np.stack([t.motion_map / t.conditional.bandwidths[:, None] for t in terms])  # (K,6,6)
-        zs = np.zeros((k, m, 6))
-        c = np.full((k, m), -np.inf)
+        sizes = np.array([len(t.conditional.weights) for t in terms])
+        self.starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self.column_term = np.repeat(np.arange(k), sizes)
+        u, c = [], []
         for i, t in enumerate(terms):
             cond = t.conditional
-            s = cond.z / cond.bandwidths
-            zs[i, : len(s)] = s
-            c[i, : len(s)] = -0.5 * (s**2).sum(-1) + cond.log_weights + cond.log_norm
-        self.k, self.m = k, m
+            zs = cond.z / cond.bandwidths
+            u.append(zs @ a[i])  # rows (A_k^T zs_ki)^T
+            c.append(-0.5 * (zs**2).sum(-1) + cond.log_weights + cond.log_norm)
+        self.k = k
         self.a_flat = a.reshape(k * 6, 6)
-        self.u = np.einsum("kji,kmj->kmi", a, zs)  # A_k^T zs_ki (K,m,6)
-        self.u_flat = self.u.reshape(k * m, 6)
-        self.c = c
+        self.u_flat = np.concatenate(u)  # (N, 6)
+        self.c = np.concatenate(c)  # (N,)
         self.q_sum = np.einsum("kji,kjl->il", a, a)
         self.q_sum_inv = np.linalg.inv(self.q_sum)
 
     def _table(self, xi: Array) -> Array:
         p = len(xi)
-        ax = (xi @ self.a_flat.T).reshape(p, self.k, 6)
-        q = (ax**2).sum(-1)
-        lin = (xi @ self.u_flat.T).reshape(p, self.k, self.m)
-        return lin - 0.5 * q[:, :, None] + self.c[None]
+        q = ((xi @ self.a_flat.T).reshape(p, self.k, 6) ** 2).sum(-1)
+        return xi @ self.u_flat.T - 0.5 * q[:, self.column_term] + self.c
+
+    def _segments(self, xi: Array) -> tuple[Array, Array, Array]:
+        """(table - per-term max, per-term max (P,K), per-term sum of exp (P,K))."""
+        t = self._table(np.atleast_2d(xi))
+        mx = np.maximum.reduceat(t, self.starts, axis=1)
+        e = np.exp(t - mx[:, self.column_term])
+        return e, mx, np.add.reduceat(e, self.starts, axis=1)
 
     def term_log_densities(self, xi: Array) -> Array:
         """(P, K) log density of each term."""
-        t = self._table(np.atleast_2d(xi))
-        mx = t.max(-1)
-        return mx + np.log(np.exp(t - mx[..., None]).sum(-1))
+        _, mx, total = self._segments(xi)
+        return mx + np.log(total)
 
     def log_density(self, xi: Array) -> Array:
         """(P,) log product density."""
@@ -90,12 +95,9 @@ class ProductDensity:
         each step does not decrease the product density."""
         x = np.atleast_2d(np.asarray(xi, float)).copy()
         for _ in range(steps):
-            t = self._table(x)
-            t -= t.max(-1, keepdims=True)
-            r = np.exp(t)
-            r /= r.sum(-1, keepdims=True)
-            rhs = np.einsum("pkm,kmi->pi", r, self.u)
-            x = rhs @ self.q_sum_inv.T
+            e, _, total = self._segments(x)
+            r = e / total[:, self.column_term]
+            x = (r @ self.u_flat) @ self.q_sum_inv.T
         return x
 
     def sample(self, count: int, rng: np.random.Generator) -> Array:
