@@ -82,9 +82,14 @@ def predict_request(models: ModelSet, request: Any) -> tuple[Prediction, np.ndar
     stamps = np.array([stamp_to_ns(p.header.stamp) for p in request.finger_trajectory], dtype=np.int64)
     fingers = np.array([pose_msg_to_vector(p.pose) for p in request.finger_trajectory], dtype=float).reshape(-1, 7)
     pose0 = np.asarray(pose_msg_to_vector(request.initial_object_pose), float)
-    if request.temperature > 0.0 and hasattr(predictor, "temperature"):
-        predictor.temperature = float(request.temperature)
-    prediction = predictor.predict(shape, pose0, stamps, fingers, num_modes=int(request.num_modes))
+    saved = getattr(predictor, "temperature", None)
+    if request.temperature > 0.0 and saved is not None:
+        predictor.temperature = float(request.temperature)  # this request only
+    try:
+        prediction = predictor.predict(shape, pose0, stamps, fingers, num_modes=int(request.num_modes))
+    finally:
+        if saved is not None:
+            predictor.temperature = saved
     return prediction, stamps, predictor.method
 
 
