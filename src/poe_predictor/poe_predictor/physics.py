@@ -491,8 +491,9 @@ class PhysicsPoEPredictor(_PhysicsRollout):
     """Eq. 6.9 ("physics_poe"): the Boltzmann density of the simplified physics in place of the
     global expert, times the learned local contact expert and the shape-contact experts.
 
-    fit() learns those experts exactly as the PoE helper's PoEPredictor("poe") does (contact-phase
-    samples, its rest-sample limit and shape-expert bandwidths; its global expert is discarded).
+    fit() learns those experts exactly as PoEPredictor("poe") does (contact-phase samples, its
+    rest-sample limit and per-expert bandwidths; the KDE hyper-parameters left at None take
+    PoEPredictor's defaults). The PoE model's global expert is kept in the state but not used.
     Prediction per step: the object rests until the finger touches it (Sec. 5.2.1); then the
     motion minimises E(q)/kT - sum_k log p_k(q) by DE. Low temperature: the physics dominates;
     high temperature: the experts do (Sec. 6.2.2). KDE hyper-parameters as PoEPredictor's.
@@ -523,12 +524,12 @@ class PhysicsPoEPredictor(_PhysicsRollout):
         max_rotation: float = 0.25,
         weights: dict[str, float] | None = None,
         seed: int = 0,
-        bandwidth_scale: float = 1.0,
-        d_max: float = 16.0,
-        max_neighbours: int = 48,
-        min_neighbours: int = 4,
-        rest_fraction: float = 0.2,
-        shape_bandwidth_scale: float = 4.0,
+        bandwidth_scale: float | None = None,
+        d_max: float | None = None,
+        max_neighbours: int | None = None,
+        min_neighbours: int | None = None,
+        rest_fraction: float | None = None,
+        shape_bandwidth_scale: float | None = None,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
     ) -> None:
         self._init_physics(
@@ -554,25 +555,28 @@ class PhysicsPoEPredictor(_PhysicsRollout):
         self.touch_tolerance = touch_tolerance
 
     def _poe_params(self) -> dict[str, Any]:
-        return {
-            "bandwidth_scale": self.bandwidth_scale,
-            "d_max": self.d_max,
-            "max_neighbours": self.max_neighbours,
-            "min_neighbours": self.min_neighbours,
-            "rest_fraction": self.rest_fraction,
-            "shape_bandwidth_scale": self.shape_bandwidth_scale,
-            "touch_tolerance": self.touch_tolerance,
-            "seed": self.seed,
-        }
+        """Hyper-parameters handed to PoEPredictor: those set here (None = PoEPredictor's default)."""
+        import inspect
+
+        from poe_predictor.product_of_experts import PoEPredictor
+
+        accepted = inspect.signature(PoEPredictor.__init__).parameters
+        params = {name: getattr(self, name) for name in self._extra_params}
+        params["seed"] = self.seed
+        return {k: v for k, v in params.items() if v is not None and k in accepted}
 
     def fit(self, trials: list[Trial]) -> PhysicsPoEPredictor:
         from poe_predictor.product_of_experts import PoEPredictor
 
         self._check_params()
-        poe = PoEPredictor(**self._poe_params()).fit(list(trials))
+        self._use_poe(PoEPredictor(**self._poe_params()).fit(list(trials)))
+        return self
+
+    def _use_poe(self, poe: Any) -> None:
+        """Keep the learned PoE model (its state goes into ours) and use its local and shape experts."""
+        self.poe_ = poe
         self.shape_kind_ = poe.shape_kind_
         self.experts_ = [e for e in poe.experts_ if not e.name.startswith("global")]  # local + shapes
-        return self
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "experts_"):
@@ -603,37 +607,31 @@ class PhysicsPoEPredictor(_PhysicsRollout):
         return ProductDensity(terms) if terms else None
 
     def get_state(self) -> tuple[dict[str, Array], dict[str, Any]]:
+        """The PoE model's state (its expert samples and bandwidths, saved and restored by
+        PoEPredictor itself; the global expert's samples come along unused) and our hyper-parameters."""
         self._check_fitted()
-        arrays: dict[str, Array] = {}
-        for i, expert in enumerate(self.experts_):
-            arrays.update(expert.get_state(f"e{i}_"))
+        poe_arrays, poe_meta = self.poe_.get_state()
         meta = {
             "method": self.method,
             "shape_kind": self.shape_kind_,
             "hyper_parameters": self.get_params(),
             "experts": [{"name": e.name, "samples": int(e.kde.n_samples)} for e in self.experts_],
+            "poe": poe_meta,
         }
-        return arrays, meta
+        return {f"poe_{k}": v for k, v in poe_arrays.items()}, meta
 
     @classmethod
     def from_state(cls, arrays: dict[str, Array], meta: dict[str, Any]) -> PhysicsPoEPredictor:
-        from poe_predictor.experts import make_experts
+        from poe_predictor.product_of_experts import PoEPredictor
 
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
+        if "poe" not in meta:
+            raise ValueError("model state: no 'poe' entry with the learned experts")
         predictor = cls(**meta["hyper_parameters"])
-        predictor.shape_kind_ = str(meta["shape_kind"])
-        kde_params = {
-            k: predictor._poe_params()[k] for k in ("bandwidth_scale", "d_max", "max_neighbours", "min_neighbours")
-        }
-        experts = [e for e in make_experts("poe", predictor.shape_kind_, kde_params) if not e.name.startswith("global")]
+        poe_arrays = {k[len("poe_") :]: v for k, v in arrays.items() if k.startswith("poe_")}
+        predictor._use_poe(PoEPredictor.from_state(poe_arrays, meta["poe"]))
         names = [e["name"] for e in meta.get("experts", [])]
-        if names != [e.name for e in experts]:
+        if names != [e.name for e in predictor.experts_]:
             raise ValueError(f"model state: experts {names} do not match method {cls.method!r}")
-        for i, expert in enumerate(experts):
-            try:
-                expert.set_state(arrays, f"e{i}_")
-            except KeyError as exc:
-                raise ValueError(f"model state: missing array {exc.args[0]!r}") from exc
-        predictor.experts_ = experts
         return predictor
