@@ -5,6 +5,7 @@ convergence curves (Figs. 5.15, 5.24) and ground truth (solid) vs prediction (wi
 from __future__ import annotations
 
 import itertools
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +52,7 @@ def bar_figure(
         ax.set_ylabel(key)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(loc="upper right")
-    axes[0].set_title(title)
+    axes[0].set_title(textwrap.fill(title, 60), fontsize=10)
     axes[1].set_xticks(x, labels, rotation=45, ha="right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
