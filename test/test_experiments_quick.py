@@ -56,6 +56,11 @@ def test_quick_experiment_1_writes_table_plots_and_json(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "exp 1 [" in done.stderr and "8/8 100%" in done.stderr  # progress bar
     _check_outputs(out, ["global", "lwpr"])
+    # Merging runs reproduces the same table from results.json alone.
+    merged = tmp_path / "merged"
+    assert cli.main(["merge", "--from", str(out), "--out", str(merged)]) == 0
+    assert (merged / "table.csv").read_text() == (out / "table.csv").read_text()
+    assert (merged / "fig_5_15.png").read_bytes()[:8] == PNG_MAGIC
 
 
 @pytest.mark.slow
@@ -81,4 +86,6 @@ def test_bad_arguments_are_refused_with_the_reason(tmp_path, capsys):
     assert "experiment: unknown '42'" in capsys.readouterr().err
     assert cli.main(["1", "--methods", "magic", "--out", str(tmp_path)]) == 2
     assert "--methods: unknown ['magic']" in capsys.readouterr().err
+    assert cli.main(["merge", "--from", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
+    assert "cannot read" in capsys.readouterr().err
     assert set(EXPERIMENTS[1].quick_methods) <= set(EXPERIMENTS[1].methods)

@@ -10,6 +10,8 @@ Writes to DIR: table.csv (experiment,method,E_av,E_f,thesis_E_av,thesis_E_f), ta
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import platform
 import subprocess
@@ -58,6 +60,73 @@ def _settings(exp_id: int, args: argparse.Namespace) -> dict:
     else:
         methods = list(exp.quick_methods if args.quick else exp.methods)
     return {"folds": folds, "train_trials": n_train, "test_trials": n_test, "methods": methods}
+
+
+def write_figures(out: Path, summary: dict, methods_run: dict[int, list[str]], thesis: dict) -> list[str]:
+    """The bar and curve plots of FIGURES whose experiments are in methods_run; returns the file names."""
+    written = []
+    for name, (title, exps, kind) in FIGURES.items():
+        present = tuple(e for e in exps if e in methods_run)
+        if not present:
+            continue
+        path = out / f"{name}.png"
+        if kind == "curve":
+            ok = plots.curve_figure(path, title, summary, present[0], methods_run, thesis)
+        else:
+            ok = plots.bar_figure(path, title, summary, present, methods_run, thesis)
+        if ok:
+            written.append(path.name)
+    return written
+
+
+def merge(sources: list[str], out: Path) -> int:
+    """Combine the results.json of several runs (later ones win per experiment and method) into one
+    table.csv, table.md, results.json and the bar/curve plots (renders stay in their run directories)."""
+    summary: dict[int, dict] = {}
+    methods_run: dict[int, list[str]] = {}
+    notes: dict[int, list[str]] = {}
+    runs = []
+    for source in sources:
+        path = Path(source) / "results.json"
+        try:
+            payload = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"--from: cannot read {path}: {exc}") from exc
+        runs.append({k: payload.get(k) for k in ("command", "commit", "wall_s")} | {"directory": str(source)})
+        for exp_key, methods in payload["summary"].items():
+            exp_id = int(exp_key)
+            for method, sizes in methods.items():
+                cells = {int(size): cell for size, cell in sizes.items()}
+                if not any(c["E_av"]["n"] for c in cells.values()) and method in summary.get(exp_id, {}):
+                    continue  # keep an earlier run's numbers over a later failure
+                summary.setdefault(exp_id, {})[method] = cells
+                if method not in methods_run.setdefault(exp_id, []):
+                    methods_run[exp_id].append(method)
+        for exp_key, lines in payload.get("notes", {}).items():
+            notes.setdefault(int(exp_key), []).extend(f"{Path(source).name}: {line}" for line in lines)
+    for cells in (c for methods in summary.values() for c in methods.values()):
+        for cell in cells.values():
+            for key in ("E_av", "E_f"):
+                cell[key] = {k: (math.nan if v is None else v) for k, v in cell[key].items()}
+    out.mkdir(parents=True, exist_ok=True)
+    methods_run = dict(sorted(methods_run.items()))
+    thesis = report.thesis_results()
+    rows = report.table_rows(summary, methods_run)
+    report.write_table(out, rows, notes)
+    written = write_figures(out, summary, methods_run, thesis)
+    report.write_json(
+        out,
+        {
+            "merged_from": runs,
+            "notes": notes,
+            "summary": summary,
+            "plots": written,
+            "table": [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows],
+        },
+    )
+    print((out / "table.md").read_text())
+    print(f"merged {len(sources)} runs into {out}/table.csv, table.md, results.json and {len(written)} plots")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -133,18 +202,7 @@ def run(args: argparse.Namespace) -> int:
     thesis = report.thesis_results()
     rows = report.table_rows(summary, methods_run)
     report.write_table(out, rows, notes)
-    written = []
-    for name, (title, exps, kind) in FIGURES.items():
-        present = tuple(e for e in exps if e in methods_run)
-        if not present:
-            continue
-        path = out / f"{name}.png"
-        if kind == "curve":
-            ok = plots.curve_figure(path, title, summary, present[0], methods_run, thesis)
-        else:
-            ok = plots.bar_figure(path, title, summary, present, methods_run, thesis)
-        if ok:
-            written.append(path.name)
+    written = write_figures(out, summary, methods_run, thesis)
     renders = {}
     for exp_id in methods_run:
         panels = []
@@ -195,6 +253,10 @@ def _handler(args: argparse.Namespace) -> int:
     if not hasattr(args, "argv"):
         args.argv = sys.argv[2:]
     try:
+        if args.id == "merge":
+            if not args.sources:
+                raise ValueError("merge: give the run directories with --from DIR [DIR ...]")
+            return merge(args.sources, Path(args.out))
         return run(args)
     except (ValueError, FileNotFoundError, trials.TrialGenerationError) as exc:
         print(f"pushcell experiment: error: {exc}", file=sys.stderr)
@@ -202,7 +264,14 @@ def _handler(args: argparse.Namespace) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("id", help="experiment 1-9, a comma list (1,2,3) or all")
+    parser.add_argument("id", help="experiment 1-9, a comma list (1,2,3), all, or merge (see --from)")
+    parser.add_argument(
+        "--from",
+        dest="sources",
+        nargs="+",
+        default=None,
+        help="with id 'merge': run directories whose results.json to combine (later ones win)",
+    )
     parser.add_argument(
         "--trials",
         type=int,
