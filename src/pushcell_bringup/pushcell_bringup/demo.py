@@ -230,8 +230,12 @@ class PushRecorder:
             stderr=subprocess.STDOUT,
             text=True,
         )
-        if "recording to" not in (self.proc.stdout.readline() or ""):
-            raise DemoError(f"pushcell record did not start for {out}")
+        lines = []
+        while not any("recording to" in line for line in lines):
+            line = self.proc.stdout.readline()
+            if not line:
+                raise DemoError(f"pushcell record did not start for {out}: {' | '.join(lines[-3:])}")
+            lines.append(line.strip())
         time.sleep(1.0)  # let it discover and match the topics
 
     def stop(self) -> str:

@@ -26,7 +26,7 @@ from typing import Any
 from pushcell_common.ros_env import ensure_localhost_discovery
 
 # Topics whose messages are published once and kept for late joiners.
-_LATCHED_TOPICS = ("/object/shape", "/sim/firmware_device", "/robot_description")
+_LATCHED_TOPICS = ("/object/shape", "/sim/object_shape", "/sim/firmware_device", "/camera/pose", "/robot_description")
 
 
 class BagError(RuntimeError):
@@ -101,6 +101,8 @@ class Recorder:
                 continue
             if not self.wanted and topic in ("/rosout", "/parameter_events"):
                 continue
+            if not self.node.get_publishers_info_by_topic(topic):
+                continue  # known only from subscribers so far: subscribe once its publisher's QoS is known
             msgtype = types[0]
             try:
                 cls = message_class(msgtype)
@@ -112,10 +114,22 @@ class Recorder:
                 cls,
                 topic,
                 lambda data, t=topic, m=msgtype: self.queue.put((t, m, time.time_ns(), data)),
-                qos_for(topic),
+                self._subscription_qos(topic),
                 raw=True,
             )
             self.node.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    def _subscription_qos(self, topic: str) -> Any:
+        """Reliable, deep history; transient-local when every publisher offers it (latched topics)."""
+        from rclpy.qos import DurabilityPolicy
+
+        qos = qos_for(topic)
+        offered = [info.qos_profile.durability for info in self.node.get_publishers_info_by_topic(topic)]
+        if offered and all(d == DurabilityPolicy.TRANSIENT_LOCAL for d in offered):
+            qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
+        else:
+            qos.durability = DurabilityPolicy.VOLATILE
+        return qos
 
     def _write_loop(self) -> None:
         while True:
@@ -312,6 +326,21 @@ def read_bag_records(bag: Path) -> tuple[dict[int, tuple[str, str]], list[tuple[
     if decompress is not None:
         messages = [(t, cid, decompress(data)) for t, cid, data in messages]
     return channels, messages, stopped
+
+
+def read_topic_messages(bag: Path, topic: str) -> list[tuple[int, Any]]:
+    """(bag time ns, message) of one topic, deserialised with the rosbags type store; BagError
+    when the bag lacks the topic or is truncated."""
+    from pushcell_common.trial_bag import typestore
+
+    store = typestore()
+    channels, messages, stopped = read_bag_records(bag)
+    if stopped:
+        raise BagError(f"{bag}: {stopped}")
+    types = {cid: msgtype for cid, (name, msgtype) in channels.items() if name == topic}
+    if not types:
+        raise BagError(f"{bag}: bag has no topic {topic}")
+    return [(t, store.deserialize_cdr(data, types[cid])) for t, cid, data in messages if cid in types]
 
 
 def replay(bag: Path, rate: float, topics: list[str], wait_s: float) -> int:
