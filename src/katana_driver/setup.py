@@ -11,6 +11,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
     ],
     install_requires=["setuptools"],
+    tests_require=["pytest"],
     zip_safe=True,
     maintainer="PushCell developers",
     description="Katana 6M180 driver: cubic trajectory segments streamed to the firmware over a serial link.",

@@ -11,6 +11,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
     ],
     install_requires=["setuptools"],
+    tests_require=["pytest"],
     zip_safe=True,
     maintainer="PushCell developers",
     description="Golem-style kinematics, IK, path planning and push trajectories for the Katana.",

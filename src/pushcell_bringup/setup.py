@@ -15,6 +15,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
+    tests_require=["pytest"],
     zip_safe=True,
     maintainer="PushCell developers",
     description="Bring-up of the whole PushCell cell: launch files, parameters and the main job (pushcell demo).",

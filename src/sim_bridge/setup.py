@@ -16,6 +16,7 @@ setup(
         ("share/" + package_name + "/launch", glob("launch/*")),
     ],
     install_requires=["setuptools"],
+    tests_require=["pytest"],
     zip_safe=True,
     maintainer="PushCell developers",
     description="pybullet stand-in for the Katana cell: arm, table, objects, camera and firmware emulator.",
