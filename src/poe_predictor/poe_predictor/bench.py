@@ -176,8 +176,11 @@ def main(argv: list[str] | None = None) -> int:
         if "poe" in models:
             poe = results["poe"]
             results["realtime_factor"] = (150 / 15.0) / (poe["ms_per_push_median"] / 1000.0)
+            results["realtime_factor_cpu"] = (150 / 15.0) / (poe["cpu_ms_per_step_median"] * 150 / 1000.0)
             results.update(de_gap(models["poe"], test, max_steps=60 if args.quick else 300))
     results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    results["load_average_1min"] = os.getloadavg()[0]  # a shared machine inflates the wall-clock figures
+    results["cpu_count"] = os.cpu_count()
     for method in ("poe", "global", "lwpr", "physics"):
         if isinstance(results.get(method), dict) and "ms_per_step_median" in results[method]:
             results[f"{method}_ms_per_step_median"] = results[method]["ms_per_step_median"]
@@ -186,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     results["targets"] = TARGETS
     results["targets_met"] = {
         "poe_ms_per_step_median": results.get("poe_ms_per_step_median", float("inf"))
+        <= TARGETS["poe_ms_per_step_median"],
+        "poe_cpu_ms_per_step_median": results.get("poe_cpu_ms_per_step_median", float("inf"))
         <= TARGETS["poe_ms_per_step_median"],
         "peak_rss_mb": results["peak_rss_mb"] <= TARGETS["peak_rss_mb"],
         "de_gap": results.get("de_gap", float("inf")) <= TARGETS["de_gap"],
