@@ -24,7 +24,7 @@ format: setup
 
 # Build every package with colcon into ros2_ws/ (as on a full ROS install) and run colcon test.
 colcon: setup
-	@scripts/colcon_build.sh
+	@scripts/colcon_build.sh --test --event-handlers console_cohesion+
 
 clean:
 	rm -rf build ros2_ws/build ros2_ws/install ros2_ws/log
