@@ -1,24 +1,9 @@
-"""Prediction error measures of thesis Sec. 5.4.1.3 (Eqs. 5.25-5.28).
+"""Prediction error measures of thesis Sec. 5.4.1.3 (Eqs. 5.25-5.28) over sets of pushes.
 
-N random points are rigidly attached to the object (Fig. 5.13). At every step t the points are
-placed at the ground-truth pose (p^{1,t}) and at the predicted pose (p^{2,t}):
-
-- E_t = 1/N sum_n |p_n^{2,t} - p_n^{1,t}|                                   (Eq. 5.25)
-- R_t = 1/N sum_n |p_n^{1,t} - p_n^{1,0}|  (the "average range" travelled)   (Eq. 5.26)
-- E_av = 1/K sum_k 1/T sum_{t=1..T} E_t / R_t                                (Eq. 5.27)
-- E_f  = 1/K sum_k E_T / R_T                                                 (Eq. 5.28)
-
-Step 0 is the initial pose that every predictor is given, so the sums run over t = 1..T, where
-T + 1 is the number of poses of the trial.
-
-Normalisation. The thesis divides by R_t but leaves R_t = 0 undefined (the object rests before
-the finger touches it, so R_t = 0 for the whole approach phase). Here the denominator is
-max(R_t, min_range) with min_range = 0.01 m by default (a tenth of the standard polyflap's size):
-a correct "at rest" prediction scores 0, a spurious motion of d metres before the object moves
-scores d / min_range instead of infinity, and once the object has travelled more than min_range
-the ratio is exactly the thesis's E_t / R_t. With normalise=False E_av and E_f are the plain
-mean E_t and the final E_T in metres. E_f is Eq. 5.28 read with the mean over the N points (its
-index n is left free in the thesis) i.e. E_T / R_T.
+The per-trajectory errors (E_t, R_t, E_av, E_f of one push, the points rigidly attached to the
+object and the normalisation floor) live in pushcell_common.metrics, shared with the demo and the
+experiments; see its docstring for the definitions. This module averages them over K pushes (the
+outer sums of Eqs. 5.27, 5.28) and evaluates predictors.
 """
 
 from __future__ import annotations
