@@ -131,6 +131,7 @@ def merge(sources: list[str], out: Path) -> int:
 
 def run(args: argparse.Namespace) -> int:
     wall_start = time.perf_counter()
+    commit = _commit()  # the code the run starts with (workers import it now)
     ids = experiment_ids(args.id)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -217,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - wall_start
     payload = {
         "command": "pushcell experiment " + " ".join(args.argv),
-        "commit": _commit(),
+        "commit": commit,
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
         "jobs": jobs,
         "scheduler": args.scheduler,
