@@ -8,7 +8,8 @@
   visualization_msgs/MarkerArray /predictor/markers (trajectory line, final object plates);
 - parameters: model_path (the default model), model_paths (extra "method=path" entries),
   online_learning (learn from each executed push observed on /finger/pose, /object/pose and
-  /object/shape), online_still_steps, online_min_travel.
+  /object/shape), online_method (a method to learn from scratch when no model of it is loaded),
+  online_still_steps, online_min_travel.
 Malformed requests (NaN or non-unit quaternions, empty or non-monotonic finger trajectory, an
 unknown method, a model learned for another shape kind, ...) are answered with success = false
 and the reason; the node keeps serving.
@@ -16,12 +17,13 @@ and the reason; the node keeps serving.
 
 from __future__ import annotations
 
+import bisect
 import threading
 from typing import Any
 
 import numpy as np
 
-from poe_predictor.methods import METHODS, UnknownMethodError
+from poe_predictor.methods import METHODS, UnknownMethodError, make_predictor
 from poe_predictor.model_io import ModelFormatError, load_model
 from poe_predictor.prediction import Prediction, PredictionInputError
 from pushcell_common import rigid_body as rb
@@ -34,6 +36,7 @@ PARAMETERS: dict[str, Any] = {
     "model_path": "",
     "model_paths": [""],
     "online_learning": False,
+    "online_method": "",
     "online_still_steps": 15,
     "online_min_travel": 0.01,
     "frame_id": "world",
@@ -91,6 +94,45 @@ def predict_request(models: ModelSet, request: Any) -> tuple[Prediction, np.ndar
         if saved is not None:
             predictor.temperature = saved
     return prediction, stamps, predictor.method
+
+
+class ObservationPairer:
+    """Pairs each observed object pose with the finger pose at its stamp: the latest finger pose at
+    or before it, at most max_gap_ns older. Trial bags share stamps exactly; in the live cell the
+    finger comes from the arm's joint states at their own rate and the object from camera frames.
+    An object pose waits until a finger pose at or after its stamp has arrived, so that delivery
+    order across the two topics does not pair it too early."""
+
+    def __init__(self, max_gap_ns: int = 100_000_000, keep: int = 2000) -> None:
+        self.max_gap_ns = max_gap_ns
+        self.keep = keep
+        self.finger_stamps: list[int] = []
+        self.finger_poses: list[np.ndarray] = []
+        self.objects: list[tuple[int, np.ndarray]] = []
+
+    def add_finger(self, stamp_ns: int, pose: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        i = bisect.bisect_right(self.finger_stamps, stamp_ns)
+        self.finger_stamps.insert(i, stamp_ns)
+        self.finger_poses.insert(i, pose)
+        del self.finger_stamps[: -self.keep], self.finger_poses[: -self.keep]
+        return self._ready()
+
+    def add_object(self, stamp_ns: int, pose: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        self.objects.append((stamp_ns, pose))
+        self.objects.sort(key=lambda item: item[0])
+        del self.objects[: -self.keep]
+        return self._ready()
+
+    def _ready(self) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        if not self.finger_stamps:
+            return []
+        pairs = []
+        while self.objects and self.objects[0][0] <= self.finger_stamps[-1]:
+            stamp, obj = self.objects.pop(0)
+            i = bisect.bisect_right(self.finger_stamps, stamp) - 1
+            if i >= 0 and stamp - self.finger_stamps[i] <= self.max_gap_ns:
+                pairs.append((stamp, self.finger_poses[i], obj))
+        return pairs
 
 
 class OnlinePushSegmenter:
@@ -160,11 +202,16 @@ def main(args: list[str] | None = None) -> None:
                 PredictPush, "/predictor/predict_push", self.on_predict, callback_group=MutuallyExclusiveCallbackGroup()
             )
             self.online_pushes = 0
+            if p["online_learning"] and p["online_method"] and p["online_method"] not in self.models.models:
+                try:  # learn this method from scratch on the observed pushes
+                    self.models.models[p["online_method"]] = make_predictor(str(p["online_method"]))
+                    self.models.default_method = self.models.default_method or str(p["online_method"])
+                except UnknownMethodError as exc:
+                    self.get_logger().error(f"online_method: {exc}")
             if p["online_learning"]:
                 self.segmenter = OnlinePushSegmenter(int(p["online_still_steps"]), float(p["online_min_travel"]))
                 self.shape: ObjectShape | None = None
-                self.pending_finger: dict[int, np.ndarray] = {}
-                self.pending_object: dict[int, np.ndarray] = {}
+                self.pairer = ObservationPairer()
                 latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
                 group = MutuallyExclusiveCallbackGroup()
                 self.create_subscription(ObjectShapeMsg, "/object/shape", self.on_shape, latched, callback_group=group)
@@ -245,21 +292,18 @@ def main(args: list[str] | None = None) -> None:
                 self.get_logger().warning(f"/object/shape ignored: {exc}")
 
         def on_finger(self, msg: Any) -> None:
-            self.pending_finger[stamp_to_ns(msg.header.stamp)] = np.asarray(pose_msg_to_vector(msg.pose), float)
-            self.match()
+            pose = np.asarray(pose_msg_to_vector(msg.pose), float)
+            self.observe(self.pairer.add_finger(stamp_to_ns(msg.header.stamp), pose))
 
         def on_object(self, msg: Any) -> None:
-            self.pending_object[stamp_to_ns(msg.header.stamp)] = np.asarray(pose_msg_to_vector(msg.pose), float)
-            self.match()
+            pose = np.asarray(pose_msg_to_vector(msg.pose), float)
+            self.observe(self.pairer.add_object(stamp_to_ns(msg.header.stamp), pose))
 
-        def match(self) -> None:
-            for stamp in sorted(set(self.pending_finger) & set(self.pending_object)):
-                push = self.segmenter.add(stamp, self.pending_finger.pop(stamp), self.pending_object.pop(stamp))
+        def observe(self, pairs: list[tuple[int, np.ndarray, np.ndarray]]) -> None:
+            for stamp, finger, obj in pairs:
+                push = self.segmenter.add(stamp, finger, obj)
                 if push is not None:
                     self.learn(*push)
-            for pending in (self.pending_finger, self.pending_object):
-                while len(pending) > 200:
-                    del pending[min(pending)]
 
         def learn(self, stamps: np.ndarray, fingers: np.ndarray, objects: np.ndarray) -> None:
             if self.shape is None:

@@ -1,4 +1,6 @@
 # Parameters of the cell's nodes (ros2 --params-file format), used by ros2_ws/launch/cell.yaml.
+# In the simulated cell every node runs on the simulator's /clock (use_sim_time), so that joint
+# states, finger poses, camera frames and tracked poses share one time base.
 sim_node:
   ros__parameters:
     real_time: true
@@ -10,7 +12,15 @@ sim_node:
     spawn_object: true
 katana_driver_node:
   ros__parameters:
+    use_sim_time: true
     joint_state_rate_hz: 100.0
+planner_node:
+  ros__parameters:
+    use_sim_time: true
 tracker_node:
   ros__parameters:
+    use_sim_time: true
     auto_initialize: true
+predictor_node:
+  ros__parameters:
+    use_sim_time: true

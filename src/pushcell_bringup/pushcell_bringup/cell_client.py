@@ -52,6 +52,7 @@ class CellClient:
         import rclpy
         from geometry_msgs.msg import PoseStamped
         from rclpy.action import ActionClient
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from rclpy.executors import MultiThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
@@ -94,7 +95,13 @@ class CellClient:
             "/predictor/predict_push": self.node.create_client(PredictPush, "/predictor/predict_push"),
             "/driver/stop": self.node.create_client(Trigger, "/driver/stop"),
         }
-        self.execute_client = ActionClient(self.node, ExecuteTrajectory, "/driver/execute_trajectory")
+        # Goals are sent from a callback of the action client's own mutually exclusive group: sent
+        # from another thread, the goal response can arrive before rclpy has registered the request
+        # ("Ignoring unexpected goal response") and the goal is never acknowledged.
+        self._action_group = MutuallyExclusiveCallbackGroup()
+        self.execute_client = ActionClient(
+            self.node, ExecuteTrajectory, "/driver/execute_trajectory", callback_group=self._action_group
+        )
         self.types = {
             "SpawnObject": SpawnObject,
             "InitTracker": InitTracker,
@@ -163,20 +170,34 @@ class CellClient:
         if not self.execute_client.wait_for_server(timeout_sec=30.0):
             raise CellError("/driver/execute_trajectory: action server not available")
         goal = self.types["ExecuteTrajectory"].Goal(trajectory=trajectory)
-        sent = self.execute_client.send_goal_async(goal)
-        done = threading.Event()
-        sent.add_done_callback(lambda _f: done.set())
-        if not done.wait(30.0):
-            raise CellError("/driver/execute_trajectory: goal not acknowledged")
-        handle = sent.result()
-        if not handle.accepted:
-            raise CellError("/driver/execute_trajectory: goal rejected")
-        result_future = handle.get_result_async()
-        finished = threading.Event()
-        result_future.add_done_callback(lambda _f: finished.set())
-        if not finished.wait(timeout_s):
-            raise CellError(f"/driver/execute_trajectory: not finished within {timeout_s:.0f} s")
-        result = result_future.result().result
+        state: dict[str, Any] = {}
+        accepted, finished = threading.Event(), threading.Event()
+
+        def on_result(future) -> None:
+            state["result"] = future.result().result
+            finished.set()
+
+        def on_goal(future) -> None:  # runs in the action group: safe to ask for the result here
+            state["handle"] = handle = future.result()
+            accepted.set()
+            if handle.accepted:
+                handle.get_result_async().add_done_callback(on_result)
+
+        def send() -> None:
+            timer.cancel()
+            self.execute_client.send_goal_async(goal).add_done_callback(on_goal)
+
+        timer = self.node.create_timer(0.0, send, callback_group=self._action_group)
+        try:
+            if not accepted.wait(30.0):
+                raise CellError("/driver/execute_trajectory: goal not acknowledged")
+            if not state["handle"].accepted:
+                raise CellError("/driver/execute_trajectory: goal rejected")
+            if not finished.wait(timeout_s):
+                raise CellError(f"/driver/execute_trajectory: not finished within {timeout_s:.0f} s")
+        finally:
+            self.node.destroy_timer(timer)
+        result = state["result"]
         if not result.success:
             raise CellError(f"/driver/execute_trajectory: {result.message}")
         return result
