@@ -25,6 +25,7 @@ from pushcell_common.msg_conversions import pose_stamped_list_to_arrays
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial, write_trial
 
+PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]  # the CLI of this interpreter, PATH or not
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -57,7 +58,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         record_dir = Path(tmp) / "bags"
         cmd = [
-            "pushcell",
+            *PUSHCELL,
             "demo",
             "--pushes",
             "2",

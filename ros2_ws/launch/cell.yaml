@@ -31,9 +31,12 @@ nodes:
     parameters:
       model_path: ${PUSHCELL_MODEL}
   - name: health
-    command: [pushcell, health, --timeout, "120",
-              --topics, /clock, /camera/image_raw, /camera/camera_info, /joint_states, /sim/joint_states, /sim/object_pose,
-              --services, /sim/reset, /sim/spawn_object, /driver/stop, /planner/plan_path, /planner/plan_push,
-              /tracker/initialize, /predictor/predict_push,
-              --actions, /driver/execute_trajectory]
+    package: pushcell_common
+    executable: pushcell
+    arguments: [health, --timeout, "120",
+                --topics, /clock, /camera/image_raw, /camera/camera_info, /joint_states, /sim/joint_states,
+                /sim/object_pose,
+                --services, /sim/reset, /sim/spawn_object, /driver/stop, /planner/plan_path, /planner/plan_push,
+                /tracker/initialize, /predictor/predict_push,
+                --actions, /driver/execute_trajectory]
     oneshot: true

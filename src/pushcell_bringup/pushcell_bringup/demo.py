@@ -38,6 +38,7 @@ from pushcell_common.ros_env import claim_domain_id, ensure_localhost_discovery
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import find_trial_bags
 
+PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]  # the CLI of this interpreter, PATH or not
 ROOT = Path(__file__).resolve().parents[3]
 LAUNCH_FILE = ROOT / "ros2_ws" / "launch" / "cell.yaml"
 TRAIN_SCENARIO = "front_orthogonal"
@@ -78,7 +79,7 @@ def prepare_model(cache: Path, count: int, seed: int, method: str) -> tuple[Path
         shape_file = _share_file("sim_bridge", "config/standard_polyflap.yaml")
         _run(
             [
-                "pushcell",
+                *PUSHCELL,
                 "sim",
                 "pushes",
                 "--shape",
@@ -104,7 +105,7 @@ def prepare_model(cache: Path, count: int, seed: int, method: str) -> tuple[Path
     model = cache / f"model-{method}-{TRAIN_SCENARIO}-{count}-{seed}.npz"
     if not model.is_file() or model.stat().st_mtime < done_marker.stat().st_mtime:
         _run(
-            ["pushcell", "train", "--bags", str(trials), "--method", method, "--out", str(model)],
+            [*PUSHCELL, "train", "--bags", str(trials), "--method", method, "--out", str(model)],
             "learning the predictor",
             cache / "train.log",
         )
@@ -225,7 +226,7 @@ class PushRecorder:
 
             shutil.rmtree(out)
         self.proc = subprocess.Popen(
-            ["pushcell", "record", "--compress", "--out", str(out), *RECORD_TOPICS],
+            [*PUSHCELL, "record", "--compress", "--out", str(out), *RECORD_TOPICS],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,

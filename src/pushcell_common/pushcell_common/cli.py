@@ -82,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--ros-args" in argv and argv[:1] != ["run"]:
+        # Started as a node by a launch file: ROS arguments (node name remaps) are not ours.
+        argv = argv[: argv.index("--ros-args")]
     parser = build_parser()
     args = parser.parse_args(argv)
     return int(args.func(args) or 0)
