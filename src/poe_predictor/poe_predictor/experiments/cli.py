@@ -161,6 +161,13 @@ def run(args: argparse.Namespace) -> int:
         else:
             test_count = s["test_trials"]
             test_dir = trials.ensure_pool(exp.test, test_count, cache, jobs, log)
+        for directory, count in {(str(train_dir), train_count), (str(test_dir), test_count)}:
+            bad = trials.implausible_trials(directory, count)
+            if bad:
+                notes.setdefault(exp_id, []).append(
+                    f"{Path(directory).name}: {len(bad)} trial(s) with the object thrown off the table (kept): "
+                    + ", ".join(bad)
+                )
         units, sizes = runner.plan_units(
             exp,
             str(train_dir),

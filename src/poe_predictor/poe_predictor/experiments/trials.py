@@ -133,3 +133,15 @@ def load_pool(directory: str | Path, count: int) -> list[Trial]:
     if len(trials) < count:
         raise ValueError(f"{directory}: {len(trials)} trials, {count} requested")
     return list(trials[:count])  # load_trials keeps find_trial_bags' sorted order: trial_0000, ...
+
+
+def implausible_trials(directory: str | Path, count: int, max_travel: float = 1.0) -> list[str]:
+    """Names of trials whose object ends more than max_travel metres from its start or below the
+    table (a simulator blow-up); reported in the notes, never dropped silently."""
+    bad = []
+    for trial in load_pool(directory, count):
+        poses = trial.object_poses
+        travel = float(((poses[-1, :3] - poses[0, :3]) ** 2).sum() ** 0.5)
+        if travel > max_travel or float(poses[:, 2].min()) < -0.05:
+            bad.append(f"{trial.name} ({travel:.2f} m)")
+    return bad
