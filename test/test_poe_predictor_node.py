@@ -7,6 +7,8 @@ import time
 
 import numpy as np
 import pytest
+from node_support import call_service as call
+from node_support import stop_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -41,18 +43,7 @@ def predictor_node(ros_env, tmp_path, pushes):
         text=True,
     )
     yield proc
-    proc.send_signal(subprocess.signal.SIGINT)
-    try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-
-
-def call(executor, client, request, timeout=60.0):
-    future = client.call_async(request)
-    executor.spin_until_future_complete(future, timeout_sec=timeout)
-    assert future.done(), "service call timed out"
-    return future.result()
+    stop_node(proc)
 
 
 def make_request(trial, method=""):

@@ -6,6 +6,8 @@ import sys
 import time
 
 import pytest
+from node_support import call_service as call
+from node_support import stop_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -29,18 +31,7 @@ def planner(ros_env):
         text=True,
     )
     yield proc
-    proc.send_signal(subprocess.signal.SIGINT)
-    try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-
-
-def call(executor, client, request, timeout=60.0):
-    future = client.call_async(request)
-    executor.spin_until_future_complete(future, timeout_sec=timeout)
-    assert future.done(), "service call timed out"
-    return future.result()
+    stop_node(proc)
 
 
 def test_planner_node_serves_and_refuses_bad_requests(planner, ros_env):

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Duration
+from node_support import DATA, Listener, start_node, stop_node
 from rclpy.action import ActionClient
-from replay_support import DATA, Listener, start_node, stop_node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 

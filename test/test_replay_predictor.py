@@ -3,7 +3,7 @@ learns online from it, then predicts the held-out recorded push."""
 
 import numpy as np
 import pytest
-from replay_support import DATA, Listener, replay, start_node, stop_node
+from node_support import DATA, Listener, replay, start_node, stop_node
 
 from push_interfaces.srv import PredictPush
 from pushcell_common.launcher import find_executable

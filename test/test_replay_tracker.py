@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
-from replay_support import DATA, Listener, at_stamps, bag_poses, replay, start_node, stop_node
+from node_support import DATA, Listener, at_stamps, bag_poses, replay, start_node, stop_node
 
 from pushcell_bringup.recording import read_topic_messages
 from pushcell_common.launcher import find_executable

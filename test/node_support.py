@@ -1,5 +1,6 @@
-"""Shared pieces of the rosbag-driven replay tests: the committed bags, pose streams from them,
-and a test-side rclpy node that collects what the node under test publishes."""
+"""Shared pieces of the tests that run real nodes: starting and stopping node processes, service
+calls, a test-side rclpy node that collects what the node under test publishes, and, for the
+rosbag-driven replay tests, the committed bags and pose streams from them."""
 
 from __future__ import annotations
 
@@ -48,6 +49,14 @@ def start_node(argv: list[str], env: dict, log: list[str]) -> subprocess.Popen:
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     threading.Thread(target=lambda: log.extend(iter(proc.stdout.readline, "")), daemon=True).start()
     return proc
+
+
+def call_service(executor, client, request, timeout: float = 60.0):
+    """Call a service, spinning executor until the answer arrives; fails the test on a timeout."""
+    future = client.call_async(request)
+    executor.spin_until_future_complete(future, timeout_sec=timeout)
+    assert future.done(), "service call timed out"
+    return future.result()
 
 
 def stop_node(proc: subprocess.Popen) -> None:
