@@ -7,7 +7,6 @@ the cached pool directories, so workers need only the shared file system.
 
 from __future__ import annotations
 
-import importlib
 import os
 import sys
 import time
@@ -19,44 +18,7 @@ import numpy as np
 
 from poe_predictor.cross_validation import k_fold_splits
 from poe_predictor.experiments.definitions import METHODS, Experiment, MethodVariant
-
-# Contract class paths (predictor_contract.md), used when the registry has no entry for a name.
-CONTRACT_CLASSES = {
-    "poe": "poe_predictor.product_of_experts:PoEPredictor",
-    "poe_local": "poe_predictor.product_of_experts:PoELocalPredictor",
-    "global": "poe_predictor.product_of_experts:GlobalPredictor",
-    "global_contact": "poe_predictor.product_of_experts:GlobalContactPredictor",
-    "global_param": "poe_predictor.product_of_experts:GlobalParamPredictor",
-    "poe_param": "poe_predictor.product_of_experts:PoEParamPredictor",
-    "lwpr": "poe_predictor.regression:LWPRPredictor",
-    "knn": "poe_predictor.regression:KNNPredictor",
-    "physics": "poe_predictor.physics:PhysicsPredictor",
-    "physics_poe": "poe_predictor.physics:PhysicsPoEPredictor",
-}
-
-
-def predictor_class(method: str) -> type:
-    """The class of a CLI method name: from poe_predictor.methods when it knows it, else the contract path."""
-    target = None
-    try:
-        registry = importlib.import_module("poe_predictor.methods")
-    except ImportError:
-        registry = None
-    if registry is not None:
-        for name in ("get_method_class", "method_class", "predictor_class"):
-            func = getattr(registry, name, None)
-            if callable(func):
-                return func(method)
-        table = getattr(registry, "METHODS", None) or getattr(registry, "REGISTRY", None)
-        if isinstance(table, dict) and method in table:
-            target = table[method]
-            if not isinstance(target, str):
-                return target
-    target = target or CONTRACT_CLASSES.get(method)
-    if target is None:
-        raise ValueError(f"method: unknown {method!r}")
-    module, _, cls = target.partition(":")
-    return getattr(importlib.import_module(module), cls)
+from poe_predictor.methods import predictor_class
 
 
 def make_predictor(variant: MethodVariant, seed: int) -> Any:
