@@ -154,7 +154,7 @@ def main(args: list[str] | None = None) -> None:
     from geometry_msgs.msg import PoseStamped
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.action import ActionClient
-    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -198,7 +198,13 @@ def main(args: list[str] | None = None) -> None:
             self.create_subscription(JointState, "/joint_states", self._on_joint_state, 10, callback_group=group)
             self.create_service(PlanPath, "/planner/plan_path", self._plan_path, callback_group=group)
             self.create_service(PlanPush, "/planner/plan_push", self._plan_push, callback_group=group)
-            self._execute = ActionClient(self, ExecuteTrajectory, "/driver/execute_trajectory", callback_group=group)
+            # Goals go out from a callback of the action client's own exclusive group: sent from a
+            # service thread, the goal response can be handled before rclpy has registered the
+            # request ("Ignoring unexpected goal response") and the goal would never be acknowledged.
+            self._action_group = MutuallyExclusiveCallbackGroup()
+            self._execute = ActionClient(
+                self, ExecuteTrajectory, "/driver/execute_trajectory", callback_group=self._action_group
+            )
             self.get_logger().info(
                 f"planner_node ready: {len(self.planner.collision.obstacles)} obstacle boxes, "
                 f"table at z = {params['table_height']} m"
@@ -269,8 +275,14 @@ def main(args: list[str] | None = None) -> None:
 
                 handle.get_result_async().add_done_callback(on_result)
 
-            self._execute.send_goal_async(goal).add_done_callback(on_goal)
-            if not done.wait(float(self.params["execute_timeout_s"])):
+            def send() -> None:
+                timer.cancel()
+                self._execute.send_goal_async(goal).add_done_callback(on_goal)
+
+            timer = self.create_timer(0.0, send, callback_group=self._action_group)
+            finished = done.wait(float(self.params["execute_timeout_s"]))
+            self.destroy_timer(timer)
+            if not finished:
                 return False, "driver did not finish the trajectory in time"
             return holder["result"]  # type: ignore[return-value]
 
