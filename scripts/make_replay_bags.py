@@ -18,10 +18,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
-from pushcell_bringup.recording import read_topic_messages
-from pushcell_common.msg_conversions import pose_stamped_list_to_arrays
+from pushcell_bringup.demo import align
+from pushcell_bringup.recording import read_pose_topic, read_topic_messages
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial, write_trial
 
@@ -29,24 +27,17 @@ PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]  # the CLI of this inte
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def stamped_poses(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
-    """(stamps ns, poses (N, 7)) of a PoseStamped topic, in stamp order."""
-    stamps, poses = pose_stamped_list_to_arrays([m for _, m in read_topic_messages(bag, topic)])
-    order = np.argsort(stamps, kind="stable")
-    return stamps[order], poses[order]
-
-
 def to_trial(bag: Path, out: Path) -> None:
     """A recorded push as a trial bag: the tracked object and the finger (latest FK sample at or
     before each tracked stamp)."""
     shape_msg = read_topic_messages(bag, "/object/shape")[0][1]
     shape = ObjectShape(shape_msg.kind, tuple(shape_msg.dimensions), shape_msg.mass)
-    object_stamps, objects = stamped_poses(bag, "/object/pose")
-    finger_stamps, fingers = stamped_poses(bag, "/finger/pose")
+    object_stamps, objects = read_pose_topic(bag, "/object/pose")
+    finger_stamps, fingers = read_pose_topic(bag, "/finger/pose")
     keep = object_stamps >= finger_stamps[0]
     object_stamps, objects = object_stamps[keep], objects[keep]
-    idx = np.searchsorted(finger_stamps, object_stamps, side="right") - 1
-    write_trial(out, Trial(shape, object_stamps, fingers[idx], object_stamps, objects, name=out.name))
+    fingers_at_objects = align(finger_stamps, fingers, object_stamps)
+    write_trial(out, Trial(shape, object_stamps, fingers_at_objects, object_stamps, objects, name=out.name))
 
 
 def main() -> int:

@@ -10,26 +10,8 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
-from pushcell_bringup.recording import read_topic_messages
-from pushcell_common.msg_conversions import pose_stamped_list_to_arrays
-
 DATA = Path(__file__).parent / "data" / "replay"
 PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]
-
-
-def bag_poses(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
-    """(stamps ns, poses (N, 7)) of a PoseStamped topic of a bag, in stamp order."""
-    stamps, poses = pose_stamped_list_to_arrays([m for _, m in read_topic_messages(bag, topic)])
-    order = np.argsort(stamps, kind="stable")
-    return stamps[order], poses[order]
-
-
-def at_stamps(stamps: np.ndarray, poses: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """The latest pose at or before each target stamp (the first pose before the stream starts)."""
-    idx = np.clip(np.searchsorted(stamps, targets, side="right") - 1, 0, len(stamps) - 1)
-    return poses[idx]
 
 
 def replay(bag: Path, env: dict, topics: list[str], rate: float = 1.0, timeout: float = 120.0) -> None:

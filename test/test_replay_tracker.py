@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
-from node_support import DATA, Listener, at_stamps, bag_poses, replay, start_node, stop_node
+from node_support import DATA, Listener, replay, start_node, stop_node
 
-from pushcell_bringup.recording import read_topic_messages
+from pushcell_bringup.demo import align
+from pushcell_bringup.recording import read_pose_topic, read_topic_messages
 from pushcell_common.launcher import find_executable
 from pushcell_common.msg_conversions import pose_msg_to_vector, stamp_to_ns
 
@@ -14,7 +15,7 @@ BAG = DATA / "push_1"
 
 
 def test_tracker_follows_the_replayed_push(ros_env):
-    true_stamps, true_poses = bag_poses(BAG, "/sim/object_pose")
+    true_stamps, true_poses = read_pose_topic(BAG, "/sim/object_pose")
     camera_pose = pose_msg_to_vector(read_topic_messages(BAG, "/camera/pose")[0][1].pose)
     log: list[str] = []
     tracker = start_node(
@@ -40,7 +41,7 @@ def test_tracker_follows_the_replayed_push(ros_env):
     assert len(tracked) >= 0.7 * images, f"{len(tracked)} poses for {images} images\n" + "".join(log[-20:])
     stamps = np.array([stamp_to_ns(m.header.stamp) for m in tracked])
     poses = np.array([pose_msg_to_vector(m.pose) for m in tracked])
-    truth = at_stamps(true_stamps, true_poses, stamps)
+    truth = align(true_stamps, true_poses, stamps)
     errors_mm = np.linalg.norm(poses[:, :3] - truth[:, :3], axis=1) * 1000
     assert np.median(errors_mm) < 3.0 and np.percentile(errors_mm, 90) < 8.0, errors_mm
     # The object moved several centimetres in the bag: the track must have followed it.

@@ -343,6 +343,17 @@ def read_topic_messages(bag: Path, topic: str) -> list[tuple[int, Any]]:
     return [(t, store.deserialize_cdr(data, types[cid])) for t, cid, data in messages if cid in types]
 
 
+def read_pose_topic(bag: Path, topic: str) -> tuple[Any, Any]:
+    """(stamps ns (N,), poses (N, 7)) of a PoseStamped topic of a bag, in stamp order."""
+    import numpy as np
+
+    from pushcell_common.msg_conversions import pose_stamped_list_to_arrays
+
+    stamps, poses = pose_stamped_list_to_arrays([m for _, m in read_topic_messages(bag, topic)])
+    order = np.argsort(stamps, kind="stable")
+    return stamps[order], poses[order]
+
+
 def replay(bag: Path, rate: float, topics: list[str], wait_s: float) -> int:
     import rclpy
 
