@@ -287,6 +287,17 @@ def main(args: list[str] | None = None) -> None:
             return holder["result"]  # type: ignore[return-value]
 
         # -- services -------------------------------------------------------------------------------
+        def _refuse(self, response, service: str, exc: Exception, internal: bool = False):
+            """Answer a request with success = false and the reason, and log it."""
+            response.success = False
+            if internal:
+                response.message = f"internal error: {type(exc).__name__}: {exc}"
+                self.get_logger().error(f"{service} failed: {response.message}")
+            else:
+                response.message = str(exc)
+                self.get_logger().warning(f"{service} refused: {exc}")
+            return response
+
         def _plan_path(self, request: PlanPath.Request, response: PlanPath.Response) -> PlanPath.Response:
             with self._plan_lock:
                 response = self._plan_path_locked(request, response)
@@ -335,15 +346,9 @@ def main(args: list[str] | None = None) -> None:
                 if not result.success:
                     raise PlanningError(result.message)
             except (PlanningError, ValueError) as exc:
-                response.success = False
-                response.message = str(exc)
-                self.get_logger().warning(f"plan_path refused: {exc}")
-                return response
+                return self._refuse(response, "plan_path", exc)
             except Exception as exc:  # keep serving whatever happens in one query
-                response.success = False
-                response.message = f"internal error: {type(exc).__name__}: {exc}"
-                self.get_logger().error(f"plan_path failed: {response.message}")
-                return response
+                return self._refuse(response, "plan_path", exc, internal=True)
             response.trajectory = self._trajectory_msg(result.trajectory)
             response.goal_position_error = float(dp)
             response.goal_orientation_error = float(dr)
@@ -375,15 +380,9 @@ def main(args: list[str] | None = None) -> None:
                 if not plan.success:
                     raise PlanningError(plan.message)
             except (PlanningError, ValueError) as exc:
-                response.success = False
-                response.message = str(exc)
-                self.get_logger().warning(f"plan_push refused: {exc}")
-                return response
+                return self._refuse(response, "plan_push", exc)
             except Exception as exc:  # keep serving whatever happens in one query
-                response.success = False
-                response.message = f"internal error: {type(exc).__name__}: {exc}"
-                self.get_logger().error(f"plan_push failed: {response.message}")
-                return response
+                return self._refuse(response, "plan_push", exc, internal=True)
             response.trajectory = self._trajectory_msg(plan.trajectory)
             response.push_start_index = int(plan.push_start_index)
             for t, pose in zip(plan.push_times, plan.push_poses):
