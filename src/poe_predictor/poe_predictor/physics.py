@@ -53,7 +53,7 @@ import numpy as np
 from poe_predictor import representation as rep
 from poe_predictor.differential_evolution import differential_evolution
 from poe_predictor.metrics import sample_volume
-from poe_predictor.prediction import Prediction, PredictionInputError, validate_push_request
+from poe_predictor.prediction import Prediction, PredictionInputError, check_shape_kind, validate_push_request
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
@@ -298,7 +298,7 @@ class _PhysicsRollout:
 
     # Hooks for the product with experts (physics_poe).
 
-    def _check_shape(self, shape: ObjectShape) -> None:
+    def _check_shape(self, shape: ObjectShape, allow_other_kind: bool) -> None:
         return None
 
     def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
@@ -394,6 +394,7 @@ class _PhysicsRollout:
         finger_poses: Array,
         *,
         num_modes: int = 0,
+        allow_other_kind: bool = False,
     ) -> Prediction:
         """Open-loop prediction: the object poses (T,7) at the finger stamps. log_densities are
         each step's unnormalised log density: -E/kT (Eq. 6.7 with log Z dropped), plus the
@@ -401,7 +402,7 @@ class _PhysicsRollout:
         energies and optimised_steps_ the number of steps the DE ran."""
         self._check_params()
         pose0, _, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
-        self._check_shape(shape)
+        self._check_shape(shape, allow_other_kind)
         physics = SimplifiedPhysics(shape, self.num_particles, EnergyWeights(**self.weights), seed=self.seed)
         rng = np.random.default_rng(self.seed)
         a = rep.as_matrices(fingers)
@@ -582,12 +583,9 @@ class PhysicsPoEPredictor(_PhysicsRollout):
         if not hasattr(self, "experts_"):
             raise RuntimeError(f"{type(self).__name__}: not fitted (call fit or load a model)")
 
-    def _check_shape(self, shape: ObjectShape) -> None:
+    def _check_shape(self, shape: ObjectShape, allow_other_kind: bool) -> None:
         self._check_fitted()
-        if shape.kind != self.shape_kind_:
-            raise PredictionInputError(
-                f"shape: the model was learned for kind {self.shape_kind_!r}, the request is a {shape.kind!r}"
-            )
+        check_shape_kind(self.shape_kind_, shape, allow_other_kind)
 
     def predict(self, *args: Any, **kwargs: Any) -> Prediction:
         self._in_contact = False

@@ -33,6 +33,7 @@ class PushPredictor(Protocol):
         finger_poses: np.ndarray,
         *,
         num_modes: int = 0,
+        allow_other_kind: bool = False,
     ) -> Prediction: ...
 
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]: ...
@@ -43,6 +44,18 @@ class PushPredictor(Protocol):
 
 class PredictionInputError(ValueError):
     """A prediction request that cannot be served; the message names the problem."""
+
+
+def check_shape_kind(model_kind: str, shape: ObjectShape, allow_other_kind: bool = False) -> None:
+    """Refuse a request for another kind of object than the model learned (a box for a polyflap
+    model) unless the caller asks for that transfer (allow_other_kind, the shape-extrapolation
+    experiment of thesis Sec. 5.4.3.1: train on a polyflap, predict a box). Every expert's inputs
+    are frames of the finger, the object and the ground, so the learned densities apply to any
+    shape; the shape experts of the new shape use the learned kinds' distributions by part kind."""
+    if shape.kind != model_kind and not allow_other_kind:
+        raise PredictionInputError(
+            f"shape: the model was learned for kind {model_kind!r}, the request is a {shape.kind!r}"
+        )
 
 
 def validate_push_request(

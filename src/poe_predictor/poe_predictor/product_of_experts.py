@@ -32,7 +32,7 @@ from poe_predictor.experts import (
     make_experts,
 )
 from poe_predictor.kde import ConditionalKDE
-from poe_predictor.prediction import Prediction, PredictionInputError, validate_push_request
+from poe_predictor.prediction import Prediction, check_shape_kind, validate_push_request
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
@@ -372,6 +372,7 @@ class PoEPredictor:
         finger_poses: Array,
         *,
         num_modes: int = 0,
+        allow_other_kind: bool = False,
     ) -> Prediction:
         """Open-loop prediction of the object poses (T,7) at the finger stamps from the initial pose.
 
@@ -383,10 +384,7 @@ class PoEPredictor:
         """
         self._check_fitted()
         pose0, _stamps, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
-        if shape.kind != self.shape_kind_:
-            raise PredictionInputError(
-                f"shape: the model was learned for kind {self.shape_kind_!r}, the request is a {shape.kind!r}"
-            )
+        check_shape_kind(self.shape_kind_, shape, allow_other_kind)
         a = rep.as_matrices(fingers)
         rng = np.random.default_rng(self.seed)
         poses, logs, branches = self._rollout(shape, a, rb.pose_vector_to_matrix(pose0), 0, rng, num_modes > 0)

@@ -27,7 +27,7 @@ from sklearn.neighbors import KNeighborsRegressor
 
 from poe_predictor import representation as rep
 from poe_predictor.lwpr import LWPR
-from poe_predictor.prediction import Prediction, PredictionInputError, validate_push_request
+from poe_predictor.prediction import Prediction, check_shape_kind, validate_push_request
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
@@ -101,14 +101,12 @@ class _RegressionPredictor:
         finger_poses: Array,
         *,
         num_modes: int = 0,
+        allow_other_kind: bool = False,
     ) -> Prediction:
         """Predicted object poses (T,7) at the finger stamps, open loop from the initial pose."""
         self._check_fitted()
         pose0, _, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
-        if shape.kind != self.shape_kind_:
-            raise PredictionInputError(
-                f"shape: the model was learned for kind {self.shape_kind_!r}, the request is a {shape.kind!r}"
-            )
+        check_shape_kind(self.shape_kind_, shape, allow_other_kind)
         a = rep.as_matrices(fingers)
         b = np.empty_like(a)
         b[0] = rb.pose_vector_to_matrix(pose0)

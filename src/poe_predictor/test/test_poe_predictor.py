@@ -132,6 +132,24 @@ def test_bad_requests_are_refused_with_the_reason(poe_model, test_trials):
         poe_model.predict(ObjectShape("box", (0.1, 0.1, 0.1), 0.1), pose, stamps, fingers)
 
 
+def test_a_polyflap_model_predicts_a_box_only_when_asked(poe_model, train_trials):
+    """Experiment 5 (Sec. 5.4.3.1): a polyflap model predicting a box, by explicit request only."""
+    box = ObjectShape("box", (0.08, 0.08, 0.08), 0.1)
+    trial = next(t for t in generate_pushes(6, seed=13, shape=box) if np.ptp(t.object_poses[:, 0]) > 0.02)
+    with pytest.raises(PredictionInputError, match="learned for kind 'polyflap'"):
+        _predict(poe_model, trial)
+    knn = make_predictor("knn").fit(train_trials)
+    assert np.all(np.isfinite(_predict(knn, trial, allow_other_kind=True).object_poses))
+    poses = _predict(poe_model, trial, allow_other_kind=True).object_poses
+    assert poses.shape == trial.object_poses.shape and np.all(np.isfinite(poses))
+    finger_travel = trial.finger_poses[-1, :2] - trial.finger_poses[0, :2]
+    moved = poses[-1, :2] - poses[0, :2]
+    # The product of experts predicts the pushed box moving forward, the way the finger goes
+    # (Fig. 5.18); the regression baselines need not (they often violate physics there).
+    assert np.linalg.norm(moved) > 0.01
+    assert moved @ finger_travel > 0.0
+
+
 def test_corrupt_truncated_and_mismatched_model_files_are_refused(poe_model, tmp_path):
     path = save_model(tmp_path / "model.npz", poe_model)
     data = path.read_bytes()

@@ -62,6 +62,7 @@ class Experiment:
     quick_trials: int = 6
     figures: tuple[str, ...] = ()
     notes: str = ""
+    allow_other_kind: bool = False  # the test objects are of another kind than the training ones
 
 
 # Temperatures of the Boltzmann density (Eq. 6.7) relative to the energy scale of the simplified
@@ -149,6 +150,8 @@ EXPERIMENTS: dict[int, Experiment] = {
             trials=1112,
             test_trials=200,
             figures=("fig_5_20", "fig_6_4"),
+            allow_other_kind=True,
+            notes="models learned on the polyflap predict the box (predict(..., allow_other_kind=True))",
         ),
         Experiment(
             6,

@@ -47,6 +47,7 @@ class Unit:
     seed: int
     num_points: int
     render_trial: int  # index into test_idx whose poses are returned for the picture, -1 = none
+    allow_other_kind: bool = False  # predict test objects of another kind than the training's (Exp. 5)
 
 
 def plan_units(
@@ -96,6 +97,7 @@ def plan_units(
                         seed=seed,
                         num_points=num_points,
                         render_trial=0 if fold == 0 and size == eff[-1] else -1,
+                        allow_other_kind=experiment.allow_other_kind,
                     )
                 )
     return units, eff
@@ -143,7 +145,11 @@ def run_unit(unit: Unit) -> dict[str, Any]:
                 finger_gap = float(np.abs(replay.finger_poses[:, :3] - trial.finger_poses[:, :3]).max())
             else:
                 prediction = predictor.predict(
-                    trial.shape, trial.object_poses[0], trial.finger_stamps_ns, trial.finger_poses
+                    trial.shape,
+                    trial.object_poses[0],
+                    trial.finger_stamps_ns,
+                    trial.finger_poses,
+                    allow_other_kind=unit.allow_other_kind,
                 )
                 predicted = np.asarray(prediction.object_poses, dtype=float)
                 finger_gap = None
