@@ -128,9 +128,12 @@ def pose_stamped(store: Any, stamp_ns: int, pose: Sequence[float], frame_id: str
     )
 
 
-def write_trial(path: str | os.PathLike, trial: Trial, extra_topics: Iterable[ExtraTopic] = ()) -> Path:
-    """Write a trial bag directory (MCAP). Fails if path exists."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def write_trial(
+    path: str | os.PathLike, trial: Trial, extra_topics: Iterable[ExtraTopic] = (), compress: bool = False
+) -> Path:
+    """Write a trial bag directory (MCAP). Fails if path exists. compress: zstd-compressed MCAP
+    chunks (rosbag2's storage compression; for bags with images), read as usual by rosbags and mcap."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
     store = typestore()
     path = Path(path)
@@ -138,7 +141,10 @@ def write_trial(path: str | os.PathLike, trial: Trial, extra_topics: Iterable[Ex
         raise FileExistsError(f"{path}: trial bag already exists")
     path.parent.mkdir(parents=True, exist_ok=True)
     start = int(trial.finger_stamps_ns[0]) if len(trial.finger_stamps_ns) else 0
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compress:
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
         shape_conn = writer.add_connection(SHAPE_TOPIC, SHAPE_TYPE, typestore=store)
         finger_conn = writer.add_connection(FINGER_TOPIC, POSE_TYPE, typestore=store)
         object_conn = writer.add_connection(OBJECT_TOPIC, POSE_TYPE, typestore=store)

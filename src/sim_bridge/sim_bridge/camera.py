@@ -169,3 +169,71 @@ class TableCamera:
         d = np.asarray(depth, dtype=float).reshape(self.height, self.width)
         n, f = self.near, self.far
         return f * n / (f - (f - n) * d)
+
+
+CAMERA_FRAME = "camera_optical"
+IMAGE_TOPIC = "/camera/image_raw"
+CAMERA_INFO_TOPIC = "/camera/camera_info"
+CAMERA_POSE_TOPIC = "/camera/pose"
+
+
+def camera_topics(camera: TableCamera, stamps_ns: Any, images: list[np.ndarray]) -> list[Any]:
+    """The camera's messages for a trial bag, as sim_node publishes them: per frame a
+    sensor_msgs/Image (rgb8, frame camera_optical) and its CameraInfo on /camera/image_raw and
+    /camera/camera_info, and once the camera's pose in the world (OpenCV axes) on /camera/pose."""
+    from pushcell_common.rigid_body import matrix_to_pose_vector
+    from pushcell_common.trial_bag import ExtraTopic, pose_stamped, typestore
+
+    if len(stamps_ns) != len(images):
+        raise ValueError(f"images: {len(images)} images for {len(stamps_ns)} stamps")
+    store = typestore()
+    t = store.types
+    info = camera.camera_info()
+    image_msgs, info_msgs = [], []
+    for stamp, rgb in zip(stamps_ns, images):
+        sec, nanosec = divmod(int(stamp), 1_000_000_000)
+        header = t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=CAMERA_FRAME
+        )
+        height, width = rgb.shape[:2]
+        image_msgs.append(
+            (
+                int(stamp),
+                t["sensor_msgs/msg/Image"](
+                    header=header,
+                    height=height,
+                    width=width,
+                    encoding="rgb8",
+                    is_bigendian=0,
+                    step=width * 3,
+                    data=np.ascontiguousarray(rgb, dtype=np.uint8).reshape(-1),
+                ),
+            )
+        )
+        info_msgs.append(
+            (
+                int(stamp),
+                t["sensor_msgs/msg/CameraInfo"](
+                    header=header,
+                    height=info["height"],
+                    width=info["width"],
+                    distortion_model=info["distortion_model"],
+                    d=np.asarray(info["d"], float),
+                    k=np.asarray(info["k"], float),
+                    r=np.asarray(info["r"], float),
+                    p=np.asarray(info["p"], float),
+                    binning_x=0,
+                    binning_y=0,
+                    roi=t["sensor_msgs/msg/RegionOfInterest"](
+                        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                    ),
+                ),
+            )
+        )
+    first = int(stamps_ns[0]) if len(stamps_ns) else 0
+    pose = matrix_to_pose_vector(camera.world_from_camera)
+    return [
+        ExtraTopic(CAMERA_POSE_TOPIC, "geometry_msgs/msg/PoseStamped", [(first, pose_stamped(store, first, pose))]),
+        ExtraTopic(CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", info_msgs),
+        ExtraTopic(IMAGE_TOPIC, "sensor_msgs/msg/Image", image_msgs),
+    ]

@@ -30,6 +30,7 @@ from pushcell_common.rigid_body import (
 )
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import ExtraTopic, Trial, pose_stamped, typestore, write_trial
+from sim_bridge.camera import CAMERA_INFO_TOPIC, CAMERA_POSE_TOPIC, IMAGE_TOPIC, TableCamera, camera_topics
 from sim_bridge.physics import NOMINAL, PhysicsSettings, physics_preset
 from sim_bridge.scenarios import Scenario, get_scenario, vary_shape
 from sim_bridge.world import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS, CellWorld
@@ -256,16 +257,23 @@ def sample_trial(scenario: Scenario, base_shape: ObjectShape, seed: int, index: 
 
 @dataclass
 class PushResult:
-    """Sampled finger (frame A) and object (body frame) poses, (N, 7) each, and their stamps."""
+    """Sampled finger (frame A) and object (body frame) poses, (N, 7) each, and their stamps;
+    images: the camera's rgb8 frame at every sample when simulate_push was given a camera."""
 
     stamps_ns: Array
     finger_poses: Array
     object_poses: Array
+    images: list[np.ndarray] | None = None
 
 
-def simulate_push(world: CellWorld, shape: ObjectShape, object_pose: Array, plan: PushPlan) -> PushResult:
+def simulate_push(
+    world: CellWorld, shape: ObjectShape, object_pose: Array, plan: PushPlan, camera: TableCamera | None = None
+) -> PushResult:
     """Reset the world, place the object and the finger, drive the finger along the plan; sample
-    at plan.rate_hz (the physics step must divide the sample period)."""
+    at plan.rate_hz (the physics step must divide the sample period). With a camera, also render
+    it at every sample (rendering does not change the simulation: same poses with or without).
+    The batch world has the free finger, not the arm: the finger (rod and sphere) occludes the
+    object as in the cell, the arm's other links are not drawn."""
     dt = world.settings.time_step
     steps_per_sample = round(1.0 / (plan.rate_hz * dt))
     if abs(steps_per_sample * dt * plan.rate_hz - 1.0) > 1e-9:
@@ -278,6 +286,7 @@ def simulate_push(world: CellWorld, shape: ObjectShape, object_pose: Array, plan
     start, delta = plan.start, plan.end - plan.start
     span = plan.move_end - plan.move_start
     obj_pos, obj_quat, finger_pos, finger_quat = [], [], [], []
+    images: list[np.ndarray] | None = None if camera is None else []
     client, finger_id = world.client, world.finger_id
     step = 0
     for k in range(count):
@@ -287,6 +296,8 @@ def simulate_push(world: CellWorld, shape: ObjectShape, object_pose: Array, plan
         p, q = client.getBasePositionAndOrientation(finger_id)
         finger_pos.append(p)
         finger_quat.append(q)
+        if images is not None:
+            images.append(camera.render(world))
         if k == count - 1:
             break
         for _ in range(steps_per_sample):
@@ -297,7 +308,7 @@ def simulate_push(world: CellWorld, shape: ObjectShape, object_pose: Array, plan
     obj = world.body_poses_from_base(np.array(obj_pos), np.array(obj_quat))
     finger = matrix_to_pose_vector(pose_to_matrix(np.array(finger_pos), np.array(finger_quat)))
     stamps = START_STAMP_NS + np.array([round(k * 1e9 / plan.rate_hz) for k in range(count)], dtype=np.int64)
-    return PushResult(stamps, finger, obj)
+    return PushResult(stamps, finger, obj, images)
 
 
 def trial_from_result(spec: TrialSpec, result: PushResult, name: str = "") -> Trial:
@@ -311,15 +322,24 @@ def trial_from_result(spec: TrialSpec, result: PushResult, name: str = "") -> Tr
     )
 
 
-def write_push_trial(path: Path, spec: TrialSpec, result: PushResult) -> Path:
-    """One trial bag: /finger/pose, /object/pose, /object/shape, plus /sim/object_pose."""
+def write_push_trial(path: Path, spec: TrialSpec, result: PushResult, camera: TableCamera | None = None) -> Path:
+    """One trial bag: /finger/pose, /object/pose, /object/shape, plus /sim/object_pose; with
+    result.images (and the camera that rendered them) also /camera/image_raw, /camera/camera_info
+    and /camera/pose (camera.camera_topics), in zstd-compressed MCAP chunks."""
     store = typestore()
-    extra = ExtraTopic(
-        "/sim/object_pose",
-        "geometry_msgs/msg/PoseStamped",
-        [(int(s), pose_stamped(store, int(s), p)) for s, p in zip(result.stamps_ns, result.object_poses)],
-    )
-    return write_trial(path, trial_from_result(spec, result, path.name), extra_topics=[extra])
+    extras = [
+        ExtraTopic(
+            "/sim/object_pose",
+            "geometry_msgs/msg/PoseStamped",
+            [(int(s), pose_stamped(store, int(s), p)) for s, p in zip(result.stamps_ns, result.object_poses)],
+        )
+    ]
+    if result.images is not None:
+        if camera is None:
+            raise ValueError("camera: needed to write the images of a rendered push")
+        extras += camera_topics(camera, result.stamps_ns, result.images)
+    trial = trial_from_result(spec, result, path.name)
+    return write_trial(path, trial, extra_topics=extras, compress=result.images is not None)
 
 
 def trial_name(index: int) -> str:
@@ -327,17 +347,24 @@ def trial_name(index: int) -> str:
 
 
 def _run_indices(
-    indices: list[int], shape_dict: dict, scenario_name: str, seed: int, physics_name: str, out: str
+    indices: list[int],
+    shape_dict: dict,
+    scenario_name: str,
+    seed: int,
+    physics_name: str,
+    out: str,
+    camera_size: tuple[int, int] | None = None,
 ) -> list[dict]:
     shape = ObjectShape.from_dict(shape_dict)
     scenario = get_scenario(scenario_name)
     world = CellWorld(physics_preset(physics_name))
+    camera = None if camera_size is None else TableCamera(*camera_size, rate_hz=scenario.rate_hz)
     infos = []
     try:
         for i in indices:
             spec = sample_trial(scenario, shape, seed, i)
-            result = simulate_push(world, spec.shape, spec.object_pose, spec.plan)
-            write_push_trial(Path(out) / trial_name(i), spec, result)
+            result = simulate_push(world, spec.shape, spec.object_pose, spec.plan, camera)
+            write_push_trial(Path(out) / trial_name(i), spec, result, camera)
             infos.append(
                 {
                     "index": i,
@@ -362,12 +389,19 @@ def generate_pushes(
     out: str | os.PathLike,
     jobs: int = 1,
     physics: str = "nominal",
+    camera_size: tuple[int, int] | None = None,
 ) -> list[Path]:
     """Write trials 0..count-1 of the scenario as bags trial_NNNN in out (plus pushes.json with
     the sampled parameters); identical for any number of jobs. jobs > 1 forks worker processes
-    (Linux): call it from a process without ROS threads (the CLI, a test), not from inside a node."""
+    (Linux): call it from a process without ROS threads (the CLI, a test), not from inside a node.
+    camera_size (width, height): also render the cell's table camera (camera.TableCamera at its
+    default placement, the one sim_node uses) at every sample into the bags; None = no images."""
     get_scenario(scenario)
     physics_preset(physics)
+    if camera_size is not None:
+        camera_size = (int(camera_size[0]), int(camera_size[1]))
+        if min(camera_size) <= 0:
+            raise ValueError(f"camera_size: must be positive, got {camera_size[0]}x{camera_size[1]}")
     if count < 1:
         raise ValueError(f"count: must be >= 1, got {count}")
     if jobs < 1:
@@ -378,7 +412,7 @@ def generate_pushes(
     if existing:
         raise FileExistsError(f"{out}: trial bags already exist ({existing[0]} ...)")
     indices = list(range(count))
-    args = (shape.to_dict(), scenario, int(seed), physics, os.fspath(out))
+    args = (shape.to_dict(), scenario, int(seed), physics, os.fspath(out), camera_size)
     if jobs == 1:
         infos = _run_indices(indices, *args)
     else:
@@ -396,10 +430,21 @@ def generate_pushes(
         "physics": physics,
         "physics_settings": physics_preset(physics).to_dict(),
         "base_shape": shape.to_dict(),
+        "camera": None if camera_size is None else _camera_meta(TableCamera(*camera_size)),
         "trials": infos,
     }
     (out / "pushes.json").write_text(json.dumps(meta, indent=1))
     return [out / e["name"] for e in infos]
+
+
+def _camera_meta(camera: TableCamera) -> dict:
+    return {
+        "width": camera.width,
+        "height": camera.height,
+        "world_from_camera": matrix_to_pose_vector(camera.world_from_camera).tolist(),
+        "k": camera.camera_info()["k"],
+        "topics": [IMAGE_TOPIC, CAMERA_INFO_TOPIC, CAMERA_POSE_TOPIC],
+    }
 
 
 def simulate_trial(spec: TrialSpec, settings: PhysicsSettings = NOMINAL) -> Trial:

@@ -22,10 +22,9 @@ from pushcell_common.msg_conversions import matrix_to_pose_msg, ns_to_stamp, pos
 from pushcell_common.rigid_body import is_unit_quaternion, pose_vector_to_matrix
 from pushcell_common.ros_env import ensure_localhost_discovery
 from pushcell_common.shapes import ObjectShape, ShapeError
+from sim_bridge.camera import CAMERA_FRAME
 from sim_bridge.live_cell import JOINT_NAMES_DEFAULT, LiveCell, LiveCellConfig
 from sim_bridge.physics import physics_preset
-
-CAMERA_FRAME = "camera_optical"
 
 
 def _declare(node, name: str, default):
