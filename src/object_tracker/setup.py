@@ -18,7 +18,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": ["tracker_node = object_tracker.tracker_node:main"],
-        "pushcell.commands": [],
+        "pushcell.commands": ["track = object_tracker.cli:register"],
         "pushcell.benchmarks": ["tracker = object_tracker.bench:main"],
     },
 )

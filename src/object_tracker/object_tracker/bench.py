@@ -34,7 +34,7 @@ import time
 import cv2
 import numpy as np
 
-from object_tracker.model import Camera, body_symmetries
+from object_tracker.model import Camera, body_symmetries, pose_errors
 from object_tracker.scenes import (
     make_renderer,
     resting_pose,
@@ -43,24 +43,12 @@ from object_tracker.scenes import (
     standard_sequences,
 )
 from object_tracker.tracker import EdgeTracker
-from pushcell_common.rigid_body import make_transform, rotation_angle
+from pushcell_common.rigid_body import make_transform
 from pushcell_common.shapes import ObjectShape
 
 LOST_MM, LOST_DEG = 10.0, 10.0
 RECOVERED_MM, RECOVERED_DEG = 5.0, 5.0
 INIT_OK_MM, INIT_OK_DEG = 5.0, 5.0
-
-
-def pose_errors(estimate: np.ndarray, truth: np.ndarray, symmetries: list[np.ndarray]) -> tuple[float, float]:
-    """(position error mm, rotation error deg), minimised over the body symmetries (by rotation)."""
-    best = None
-    for s in symmetries:
-        t = truth @ s
-        rot = math.degrees(float(rotation_angle(estimate[:3, :3].T @ t[:3, :3])))
-        pos = 1000.0 * float(np.linalg.norm(estimate[:3, 3] - t[:3, 3]))
-        if best is None or (rot, pos) < best[::-1]:
-            best = (pos, rot)
-    return best
 
 
 def run_sequence(seq, width: int, height: int, source: str, noise_std: float = 0.0) -> dict:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from pushcell_common.rigid_body import Array
+from pushcell_common.rigid_body import Array, rotation_angle
 from pushcell_common.shapes import ObjectShape
 
 
@@ -225,3 +225,16 @@ def body_symmetries(shape: ObjectShape, tolerance: float | None = None) -> list[
                 out.append(s_t)
     out.sort(key=lambda s: float(np.abs(s - np.eye(4)).sum()))
     return out
+
+
+def pose_errors(estimate: Array, truth: Array, symmetries: list[Array]) -> tuple[float, float]:
+    """(position error mm, rotation error deg) of an estimated world pose, minimised over the
+    body symmetries (by rotation, then position); pass [np.eye(4)] for the plain errors."""
+    best = None
+    for s in symmetries:
+        t = truth @ s
+        rot = float(np.degrees(rotation_angle(estimate[:3, :3].T @ t[:3, :3])))
+        pos = 1000.0 * float(np.linalg.norm(estimate[:3, 3] - t[:3, 3]))
+        if best is None or (rot, pos) < best[::-1]:
+            best = (pos, rot)
+    return best

@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64
 
+from object_tracker.images import ImageError, image_to_rgb
 from object_tracker.model import Camera
 from object_tracker.tracker import EdgeTracker
 from push_interfaces.msg import ObjectShape as ObjectShapeMsg
@@ -53,26 +54,6 @@ def _default_camera_pose() -> list[float]:
     from pushcell_common.rigid_body import matrix_to_pose_vector
 
     return [float(v) for v in matrix_to_pose_vector(make_transform(np.column_stack([x, np.cross(z, x), z]), eye))]
-
-
-class ImageError(ValueError):
-    """An image message the tracker cannot use; the message says why."""
-
-
-def image_to_rgb(msg: Image) -> np.ndarray:
-    """sensor_msgs/Image (rgb8 or bgr8) -> (H, W, 3) uint8 RGB; raises ImageError."""
-    if msg.width == 0 or msg.height == 0 or len(msg.data) == 0:
-        raise ImageError(f"empty image ({msg.width}x{msg.height}, {len(msg.data)} bytes)")
-    if msg.encoding not in ("rgb8", "bgr8"):
-        raise ImageError(f"unsupported encoding {msg.encoding!r} (expected rgb8 or bgr8)")
-    step = msg.step or msg.width * 3
-    if step < msg.width * 3 or len(msg.data) < step * msg.height:
-        raise ImageError(f"image data of {len(msg.data)} bytes does not fit {msg.width}x{msg.height}, step {step}")
-    buf = np.frombuffer(bytes(msg.data), dtype=np.uint8)[: step * msg.height].reshape(msg.height, step)
-    rgb = buf[:, : msg.width * 3].reshape(msg.height, msg.width, 3)
-    if msg.encoding == "bgr8":
-        rgb = rgb[:, :, ::-1]
-    return np.ascontiguousarray(rgb)
 
 
 class TrackerNode(Node):

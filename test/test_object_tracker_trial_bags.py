@@ -1,0 +1,103 @@
+"""`pushcell track`: the vision tracker over the camera images of simulated trial bags
+(rendered by sim_bridge), writing valid trial bags of tracked poses; bags without images refused."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from object_tracker.model import body_symmetries, pose_errors
+from pushcell_common.rigid_body import pose_vector_to_matrix
+from pushcell_common.shapes import ObjectShape
+from pushcell_common.trial_bag import read_trial, typestore
+from sim_bridge.camera import TableCamera
+from sim_bridge.physics import REALITY
+from sim_bridge.pushes import sample_trial, simulate_push, trial_name, write_push_trial
+from sim_bridge.scenarios import get_scenario, with_timing
+from sim_bridge.world import CellWorld
+
+PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]
+
+
+def _write_pool(out: Path, count: int, camera: TableCamera | None) -> None:
+    """Short (3 s) reality pushes of scenario mixed, with or without the camera's images."""
+    scenario = with_timing(get_scenario("mixed"), duration=3.0, move_start=0.3, move_end=2.7)
+    shape = ObjectShape.standard_polyflap()
+    with CellWorld(REALITY) as world:
+        for i in range(count):
+            spec = sample_trial(scenario, shape, 5, i)
+            result = simulate_push(world, spec.shape, spec.object_pose, spec.plan, camera)
+            write_push_trial(out / trial_name(i), spec, result, camera)
+    meta = {"scenario": "mixed", "trials": [{"index": i, "name": trial_name(i)} for i in range(count)]}
+    (out / "pushes.json").write_text(json.dumps(meta))
+
+
+def _topics(bag: Path) -> dict[str, int]:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        return {c.topic: c.msgcount for c in reader.connections}
+
+
+@pytest.mark.slow
+def test_rendered_pushes_are_tracked_into_valid_trial_bags_close_to_ground_truth(tmp_path):
+    images, tracked = tmp_path / "images", tmp_path / "tracked"
+    _write_pool(images, 2, TableCamera(320, 240))
+    done = subprocess.run(
+        [*PUSHCELL, "track", str(images), "--out", str(tracked), "--jobs", "2"], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    meta = json.loads((tracked / "pushes.json").read_text())
+    assert meta["scenario"] == "mixed" and meta["tracking"]["init"] == "image"
+    assert meta["tracking"]["settings"]["radii"] and meta["tracking"]["camera"]["width"] == 320
+    for i in range(2):
+        source = read_trial(images / trial_name(i), require_object_trajectory=True)
+        out = read_trial(tracked / trial_name(i), require_object_trajectory=True)
+        topics = _topics(tracked / trial_name(i))
+        assert "/camera/image_raw" not in topics and "/camera/camera_info" not in topics
+        assert topics["/object/true_pose"] == topics["/object/pose"] == topics["/object/confidence"] == 46
+        assert topics["/sim/object_pose"] == 46 and topics["/camera/pose"] == 1  # copied through
+        assert np.array_equal(out.finger_poses, source.finger_poses)
+        assert np.array_equal(out.object_stamps_ns, source.finger_stamps_ns)
+        # The poses are the tracker's, not the simulator's: they differ from the truth, by little.
+        assert not np.array_equal(out.object_poses, source.object_poses)
+        symmetries = body_symmetries(out.shape)
+        first = pose_vector_to_matrix(source.object_poses[0])
+        held = [pose_errors(first, pose_vector_to_matrix(b), symmetries) for b in source.object_poses]
+        assert max(p for p, _ in held) > 15.0  # the object moves: holding the first pose would fail
+        errors = [
+            pose_errors(pose_vector_to_matrix(a), pose_vector_to_matrix(b), symmetries)
+            for a, b in zip(out.object_poses, source.object_poses)
+        ]
+        pos, rot = np.array(errors).T
+        assert pos.max() < 4.0 and pos.mean() < 2.0 and rot.mean() < 2.0, (pos.max(), pos.mean(), rot.mean())
+        row = meta["trials"][i]["tracking"]
+        assert row["pos_err_mm_mean"] == pytest.approx(pos.mean()) and row["frames"] == 46
+    size = {d: sum(f.stat().st_size for f in (d / trial_name(0)).iterdir()) for d in (images, tracked)}
+    assert size[tracked] < size[images], size  # the images are gone
+    # Same output for one or two worker processes.
+    again = tmp_path / "again"
+    done = subprocess.run([*PUSHCELL, "track", str(images), "--out", str(again)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    a, b = read_trial(tracked / trial_name(1)), read_trial(again / trial_name(1))
+    assert np.array_equal(a.object_poses, b.object_poses)
+
+
+def test_a_bag_without_images_is_refused_naming_the_file(tmp_path):
+    pool = tmp_path / "pool"
+    _write_pool(pool, 1, None)
+    done = subprocess.run(
+        [*PUSHCELL, "track", str(pool), "--out", str(tmp_path / "out")], capture_output=True, text=True
+    )
+    assert done.returncode == 2
+    assert str(pool / "trial_0000") in done.stderr and "/camera/image_raw" in done.stderr
+    assert not (tmp_path / "out").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    done = subprocess.run(
+        [*PUSHCELL, "track", str(empty), "--out", str(tmp_path / "o2")], capture_output=True, text=True
+    )
+    assert done.returncode == 2 and "no trial bags" in done.stderr
