@@ -10,7 +10,7 @@ from pathlib import Path
 import yaml
 
 from pushcell_common.shapes import ObjectShape, ShapeError
-from sim_bridge.physics import PRESETS
+from sim_bridge.physics import PRESETS, SIM_VERSION
 from sim_bridge.scenarios import SCENARIOS
 
 
@@ -59,6 +59,11 @@ def _cmd_pushes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_version(args: argparse.Namespace) -> int:
+    print(SIM_VERSION)
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("sim", help="simulated cell tools (sim_bridge)")
     sub = parser.add_subparsers(dest="sim_command", required=True)
@@ -85,3 +90,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "/camera/camera_info, /camera/pose), e.g. 320x240; default: no images",
     )
     p.set_defaults(func=_cmd_pushes)
+    v = sub.add_parser(
+        "version",
+        help="print the simulation version (recorded in pushes.json; bumped when the trials change)",
+    )
+    v.set_defaults(func=_cmd_version)

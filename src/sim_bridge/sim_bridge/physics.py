@@ -16,6 +16,13 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
 
+# Version of the simulated trials: bump it with every change that alters what `pushcell sim
+# pushes` writes for the same scenario, seed and preset (physics, sampling, finger control), so
+# cached trial pools made by an older simulator are regenerated. pushes.json records it and
+# `pushcell sim version` prints it. 1: pools without a recorded version; 2: contact ERP 0.2
+# (was 1.0), finger limited to 40 N and 0.5 m/s (was 200 N, unlimited speed).
+SIM_VERSION = 2
+
 
 @dataclass(frozen=True)
 class PhysicsSettings:
@@ -27,12 +34,19 @@ class PhysicsSettings:
     multiplies the two bodies' values); restitution for every body; spinning/rolling friction of
     the object; object_mass_scale multiplies the ObjectShape mass; object_com_offset (m, body
     frame) moves the centre of mass away from the uniform-density one; contact_stiffness and
-    contact_damping (None = Bullet's rigid contacts) soften object contacts; constraint_erp is
-    Bullet's (non-contact) error reduction: 1.0 puts the free finger where its constraint target
-    is after every step (exact kinematic control, error ~1 um instead of a 4-step lag with the
-    default 0.2); contacts keep Bullet's separate contact ERP, so pushes are unchanged by it.
-    finger_max_force bounds the finger constraint (N); arm_*_gain are the joint position
-    controller gains of the simulated arm.
+    contact_damping (None = Bullet's rigid contacts) soften object contacts; erp is Bullet's error
+    reduction parameter. Bullet uses it for the constraints and also for every contact shallower
+    than its split-impulse threshold (4 cm), so it is the fraction of a penetration turned into
+    separating velocity per step: 0.2 is Bullet's default (with 1.0 an object pinned between the
+    finger and the table was thrown 44-123 m once the finger slipped). The free finger is still
+    exactly kinematic: CellWorld.set_finger_target places the constraint target ahead by the ERP
+    lag. finger_max_force bounds the finger constraint (N): about what the arm's joint torques
+    allow at the finger (URDF efforts J2 20, J3 15, J4 10 N m over levers of 0.25-0.45 m:
+    35-60 N; facts.md has no force figure, the thesis says the Katana has no current limit).
+    finger_max_speed (m/s) bounds the finger's speed when it catches up with its path after being
+    blocked (facts.md: Katana speed limit about 180 encoder counts per 10 ms, J2 1.2 rad/s, about
+    0.5 m/s at the finger); arm_*_gain are the joint position controller gains of the simulated
+    arm.
     """
 
     time_step: float = 1.0 / 240.0
@@ -49,8 +63,9 @@ class PhysicsSettings:
     object_com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     contact_stiffness: float | None = None
     contact_damping: float | None = None
-    constraint_erp: float = 1.0
-    finger_max_force: float = 200.0
+    erp: float = 0.2
+    finger_max_force: float = 40.0
+    finger_max_speed: float = 0.5
     arm_position_gain: float = 0.3
     arm_velocity_gain: float = 1.0
 

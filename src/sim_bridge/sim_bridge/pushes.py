@@ -4,7 +4,10 @@
 (scenarios.py) with a generator seeded by (seed, trial index) only, so any split of the trials
 over processes gives the same data. `simulate_push` runs it in a CellWorld with the free finger
 under exact kinematic control (the sim_bridge issue allows this until batch pushes go through the
-planner) and samples finger frame A and the object's body frame at the scenario rate.
+planner) and samples finger frame A and the object's body frame at the scenario rate. The finger
+pushes with at most PhysicsSettings.finger_max_force: a push that pins the object against the
+table stalls it, and the stalled finger catches up with its path at most at finger_max_speed (the
+recorded finger poses are where it was, not the plan).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from pushcell_common.rigid_body import (
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import ExtraTopic, Trial, pose_stamped, typestore, write_trial
 from sim_bridge.camera import CAMERA_INFO_TOPIC, CAMERA_POSE_TOPIC, IMAGE_TOPIC, TableCamera, camera_topics
-from sim_bridge.physics import NOMINAL, PhysicsSettings, physics_preset
+from sim_bridge.physics import NOMINAL, SIM_VERSION, PhysicsSettings, physics_preset
 from sim_bridge.scenarios import Scenario, get_scenario, vary_shape
 from sim_bridge.world import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS, CellWorld
 
@@ -424,6 +427,7 @@ def generate_pushes(
             parts = list(pool.map(_run_indices, chunks, *[[a] * jobs for a in args]))
         infos = sorted((i for part in parts for i in part), key=lambda e: e["index"])
     meta = {
+        "sim_version": SIM_VERSION,
         "scenario": scenario,
         "seed": int(seed),
         "count": count,

@@ -8,8 +8,9 @@ centre-of-mass frame).
 
 Two finger modes:
 - arm=False (batch data, rendering): a finger-only body (rod 0.10 m r 0.006 + sphere r 0.015,
-  base frame = finger frame A) held by a fixed constraint whose target `set_finger_pose` moves:
-  exact kinematic control of the finger (allowed by the sim_bridge issue for batch pushes).
+  base frame = finger frame A) held by a fixed constraint whose target `set_finger_target` moves
+  every step: exact kinematic control of the finger (allowed by the sim_bridge issue for batch
+  pushes) within the force and speed a Katana finger has (physics.PhysicsSettings).
 - arm=True (the live sim_node): the whole arm, joints under position control
   (`set_joint_targets`), the finger is its `finger_tip` link.
 
@@ -106,7 +107,7 @@ class CellWorld:
             numSolverIterations=s.solver_iterations,
             deterministicOverlappingPairs=s.deterministic_overlapping_pairs,
             numSubSteps=0,
-            erp=s.constraint_erp,
+            erp=s.erp,
         )
         c.setGravity(0.0, 0.0, -s.gravity)
         self.steps = 0
@@ -280,8 +281,9 @@ class CellWorld:
     # ----------------------------------------------------------------- finger
 
     def set_finger_pose(self, pose: Array, teleport: bool = False) -> None:
-        """Move the free finger's frame A towards pose (4x4): the constraint target, reached
-        within the next step; teleport=True also puts it there at once (no contact dynamics)."""
+        """Move the free finger's frame A towards pose (4x4): the constraint target, approached by
+        the fraction settings.erp of the error per step (hold a pose with it; follow a path with
+        set_finger_target); teleport=True also puts it there at once (no contact dynamics)."""
         if self.finger_constraint is None:
             raise RuntimeError("set_finger_pose needs the free finger (CellWorld(arm=False)); move the arm's joints")
         pos, quat = _pose_parts(np.asarray(pose, float))
@@ -292,8 +294,21 @@ class CellWorld:
         c.changeConstraint(self.finger_constraint, pos, quat, maxForce=self.settings.finger_max_force)
 
     def set_finger_target(self, position: list[float], quat: list[float]) -> None:
-        """Fast path of set_finger_pose (no conversions): constraint target position + quaternion."""
-        self.client.changeConstraint(self.finger_constraint, position, quat, maxForce=self.settings.finger_max_force)
+        """Exact kinematic control of the free finger for the next step (call before every step):
+        its sphere centre reaches position (world) after the step unless that needs more than
+        finger_max_force or finger_max_speed (a blocked finger catches up at most that fast).
+
+        The fixed constraint closes the fraction erp of its error per step, so its target is put
+        ahead of the goal by the lag: target = x + (goal - x) / erp. The orientation (constant
+        along a push) is the constraint's own, corrected by erp per step."""
+        s = self.settings
+        current = self.client.getBasePositionAndOrientation(self.finger_id)[0]
+        error = [g - x for g, x in zip(position, current)]
+        distance = sum(e * e for e in error) ** 0.5
+        reach = s.finger_max_speed * s.time_step
+        scale = (reach / distance if distance > reach else 1.0) / s.erp
+        target = [x + scale * e for x, e in zip(current, error)]
+        self.client.changeConstraint(self.finger_constraint, target, quat, maxForce=s.finger_max_force)
 
     def finger_pose(self) -> Array:
         """Frame A (sphere centre, z along the rod towards the wrist) in the world, 4x4."""

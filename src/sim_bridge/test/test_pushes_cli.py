@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pushcell_common.trial_bag import read_trial
+from sim_bridge.physics import SIM_VERSION
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]
@@ -44,6 +45,7 @@ def test_bags_read_back_with_rosbags_and_mcap_and_do_not_depend_on_jobs(tmp_path
     meta = json.loads((one / "pushes.json").read_text())
     assert [t["name"] for t in meta["trials"]] == ["trial_0000", "trial_0001", "trial_0002"]
     assert meta["scenario"] == "mixed" and meta["seed"] == 4 and meta["physics"] == "nominal"
+    assert meta["sim_version"] == SIM_VERSION
     for name in ("trial_0000", "trial_0001", "trial_0002"):
         a, b = read_trial(one / name, require_object_trajectory=True), read_trial(two / name)
         assert np.array_equal(a.object_poses, b.object_poses) and np.array_equal(a.finger_poses, b.finger_poses)
@@ -116,3 +118,10 @@ def test_unknown_scenario_and_physics_are_refused(tmp_path, capsys):
     # A scenario that varies polyflaps refuses a box.
     assert main([*argv, "--scenario", "angle_variants"]) == 2
     assert "needs a polyflap" in capsys.readouterr().err
+
+
+def test_sim_version_prints_the_version_pushes_json_records(capsys):
+    from pushcell_common.cli import main
+
+    assert main(["sim", "version"]) == 0
+    assert capsys.readouterr().out.strip() == str(SIM_VERSION)

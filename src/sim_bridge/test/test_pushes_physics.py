@@ -109,3 +109,19 @@ def test_reality_physics_differs_from_nominal():
     real = _push(shape, "front", 0.2, settings=REALITY)[2]
     assert not np.allclose(nominal, real, atol=1e-4)
     assert rotation_angle(nominal[:3, :3].T @ real[:3, :3]) < 0.5
+
+
+@pytest.mark.parametrize("index", [28, 50, 59])
+def test_downward_pushes_that_pin_a_flange_keep_it_on_the_table(index):
+    """angle_variants seed 1: downward pushes onto angled flanges that pin the object between the
+    finger and the table. With ERP 1 on contacts and a 200 N finger they threw it 44-123 m once
+    the finger slipped; now the finger stalls (at most finger_max_force) and catches up at most
+    at finger_max_speed, and the object stays on the table."""
+    spec = sample_trial(get_scenario("angle_variants"), ObjectShape.standard_polyflap(), 1, index)
+    assert spec.plan.info["direction"] == "downward"
+    trial = simulate_trial(spec)
+    poses = trial.object_poses
+    assert np.linalg.norm(poses[-1, :3] - poses[0, :3]) < 0.5
+    assert poses[:, 2].min() > -0.01
+    speeds = np.linalg.norm(np.diff(trial.finger_poses[:, :3], axis=0), axis=1) * 15.0
+    assert speeds.max() <= NOMINAL.finger_max_speed + 1e-6
