@@ -63,17 +63,35 @@ def test_fold_plan_separate_pools_and_nested_training_sizes():
     assert sum(u.render_trial == 0 for u in units) == 1
 
 
-def test_cache_lookup_takes_the_smallest_complete_pool(tmp_path):
+def test_cache_lookup_takes_the_smallest_complete_pool_of_this_sim_version(tmp_path):
     pool = TrialPool("mixed", "reality", 7)
     for count, complete in [(5, True), (50, True), (20, True), (30, False)]:
-        d = tmp_path / trials.pool_dir_name(pool, count)
+        d = tmp_path / trials.pool_dir_name(pool, count, "3")
         d.mkdir()
         if complete:
-            (d / "pushes.json").write_text(json.dumps({"count": count}))
-    assert trials.find_cached_pool(tmp_path, pool, 10).name == "mixed-reality-7-20"
-    assert trials.find_cached_pool(tmp_path, pool, 5).name == "mixed-reality-7-5"
-    assert trials.find_cached_pool(tmp_path, pool, 60) is None
-    assert trials.find_cached_pool(tmp_path, TrialPool("mixed", "nominal", 7), 1) is None
+            (d / "pushes.json").write_text(json.dumps({"count": count, "sim_version": 3}))
+    assert trials.find_cached_pool(tmp_path, pool, 10, "3").name == "mixed-reality-7-20-sim3"
+    assert trials.find_cached_pool(tmp_path, pool, 5, "3").name == "mixed-reality-7-5-sim3"
+    assert trials.find_cached_pool(tmp_path, pool, 60, "3") is None
+    assert trials.find_cached_pool(tmp_path, TrialPool("mixed", "nominal", 7), 1, "3") is None
+    # Pools of another simulation version are never reused: older ones (named without a version,
+    # or recording another one in pushes.json) and newer ones alike.
+    assert trials.find_cached_pool(tmp_path, pool, 10, "4") is None
+    legacy = tmp_path / "mixed-reality-7-100"
+    legacy.mkdir()
+    (legacy / "pushes.json").write_text(json.dumps({"count": 100}))
+    assert trials.find_cached_pool(tmp_path, pool, 60, "3") is None
+    misnamed = tmp_path / trials.pool_dir_name(pool, 200, "3")
+    misnamed.mkdir()
+    (misnamed / "pushes.json").write_text(json.dumps({"count": 200, "sim_version": 2}))
+    assert trials.find_cached_pool(tmp_path, pool, 60, "3") is None
+    assert trials.pool_sim_version(misnamed) == "2" and trials.pool_sim_version(legacy) is None
+
+
+def test_sim_version_comes_from_the_simulator_cli_and_names_new_pools():
+    version = trials.simulator_version()
+    assert version.isdigit() and int(version) >= 2
+    assert trials.pool_dir_name(TrialPool("box", "nominal", 2), 12, version) == f"box-nominal-2-12-sim{version}"
 
 
 def test_aggregate_means_and_failures():

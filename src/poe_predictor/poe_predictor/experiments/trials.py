@@ -1,14 +1,17 @@
 """Trial pools on disk: generated once by `pushcell sim pushes` (a subprocess: the experiments meet
 the simulator only through its CLI and its trial bags) and cached under
-`cache/trials/<scenario>-<physics>-<seed>-<count>/` at the repository root.
+`cache/trials/<scenario>-<physics>-<seed>-<count>-sim<version>/` at the repository root.
 
 Trial i of a (scenario, seed) does not depend on the count, so a cached pool with more trials
-serves any smaller request (its first `count` trials).
+serves any smaller request (its first `count` trials). The simulation version (`pushcell sim
+version`, recorded in each pool's pushes.json) changes whenever the simulator would write other
+trials, so pools of an older simulator are never reused: they are left alone and regenerated.
 """
 
 from __future__ import annotations
 
 import functools
+import json
 import os
 import re
 import shutil
@@ -55,39 +58,67 @@ def shape_file(name: str) -> Path:
     return path
 
 
-def pool_dir_name(pool: TrialPool, count: int) -> str:
-    return f"{pool.scenario}-{pool.physics}-{pool.seed}-{count}"
+def _pushcell_command() -> list[str]:
+    """The pushcell CLI of this interpreter (its console script, else `python -m`)."""
+    pushcell = Path(sys.executable).parent / "pushcell"
+    return [str(pushcell)] if pushcell.exists() else [sys.executable, "-m", "pushcell_common.cli"]
 
 
-def find_cached_pool(cache: Path, pool: TrialPool, count: int) -> Path | None:
-    """The smallest complete cached pool of this scenario/physics/seed with >= count trials."""
+@functools.lru_cache(maxsize=1)
+def simulator_version() -> str:
+    """The simulation version of the installed simulator (`pushcell sim version`, asked once)."""
+    done = subprocess.run([*_pushcell_command(), "sim", "version"], capture_output=True, text=True)
+    version = done.stdout.strip()
+    if done.returncode != 0 or not re.fullmatch(r"\w+", version):
+        raise TrialGenerationError(f"pushcell sim version failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    return version
+
+
+def pool_dir_name(pool: TrialPool, count: int, sim_version: str) -> str:
+    return f"{pool.scenario}-{pool.physics}-{pool.seed}-{count}-sim{sim_version}"
+
+
+def pool_sim_version(directory: Path) -> str | None:
+    """The simulation version a pool's pushes.json records (None: unreadable or not recorded)."""
+    try:
+        meta = json.loads((Path(directory) / "pushes.json").read_text())
+    except (OSError, ValueError):
+        return None
+    version = meta.get("sim_version") if isinstance(meta, dict) else None
+    return None if version is None else str(version)
+
+
+def find_cached_pool(cache: Path, pool: TrialPool, count: int, sim_version: str) -> Path | None:
+    """The smallest complete cached pool of this scenario/physics/seed with >= count trials made
+    by simulation version sim_version (named so and recorded so in its pushes.json)."""
     if not cache.is_dir():
         return None
-    pattern = re.compile(rf"^{re.escape(pool.scenario)}-{re.escape(pool.physics)}-{pool.seed}-(\d+)$")
+    prefix = rf"{re.escape(pool.scenario)}-{re.escape(pool.physics)}-{pool.seed}"
+    pattern = re.compile(rf"^{prefix}-(\d+)-sim{re.escape(str(sim_version))}$")
     best: tuple[int, Path] | None = None
     for entry in cache.iterdir():
         m = pattern.match(entry.name)
-        if m and int(m.group(1)) >= count and (entry / "pushes.json").exists():
+        if m and int(m.group(1)) >= count and pool_sim_version(entry) == str(sim_version):
             if best is None or int(m.group(1)) < best[0]:
                 best = (int(m.group(1)), entry)
     return best[1] if best else None
 
 
 def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: int = 1, log=print) -> Path:
-    """The directory of a cached pool with >= count trials, generating it if needed."""
+    """The directory of a cached pool with >= count trials of the installed simulator's version,
+    generating it if needed."""
     cache = Path(cache) if cache else default_cache_dir()
-    found = find_cached_pool(cache, pool, count)
+    version = simulator_version()
+    found = find_cached_pool(cache, pool, count, version)
     if found is not None:
         return found
     cache.mkdir(parents=True, exist_ok=True)
-    final = cache / pool_dir_name(pool, count)
+    final = cache / pool_dir_name(pool, count, version)
     partial = cache / (final.name + f".partial-{os.getpid()}")
     if partial.exists():
         shutil.rmtree(partial)
     command = [
-        sys.executable,
-        "-m",
-        "pushcell_common.cli",
+        *_pushcell_command(),
         "sim",
         "pushes",
         "--shape",
@@ -105,15 +136,18 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
         "--physics",
         pool.physics,
     ]
-    pushcell = Path(sys.executable).parent / "pushcell"
-    if pushcell.exists():
-        command = [str(pushcell), *command[3:]]
     log(f"generating {count} trials: {' '.join(command[1:])}")
     start = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
         shutil.rmtree(partial, ignore_errors=True)
         raise TrialGenerationError(f"pushcell sim pushes failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    written = pool_sim_version(partial)
+    if written != version:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise TrialGenerationError(
+            f"pushcell sim pushes wrote simulation version {written!r}, `pushcell sim version` said {version!r}"
+        )
     try:
         partial.rename(final)
     except OSError:  # another process finished the same pool first
