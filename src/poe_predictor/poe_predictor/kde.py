@@ -13,7 +13,10 @@
 Deviations (for speed and robustness, documented here):
 - the neighbour set is truncated to the max_neighbours nearest within d_max;
 - when fewer than min_neighbours lie within d_max, the min_neighbours nearest are used anyway
-  (weights exp(-(d_i - d_min)/2)), and the conditional is flagged `extrapolated`;
+  (weights exp(-(d_i - d_min)/2)), and the conditional is flagged `extrapolated`; its kernels
+  over Z are then widened by d_nearest / sqrt(d_max) (extrapolation_widening), so that an
+  expert asked far outside its data is less sure and the other experts of a product decide
+  (a polyflap model predicting a box, Experiment 5);
 - Eq. 5.24 is given with its normalising constant (2 pi)^{-L/2} |C_Z|^{-1/2}, so that p(Z|Y) is a
   density in Z (it integrates to 1).
 """
@@ -109,6 +112,7 @@ class ConditionalKDE:
         min_neighbours: int = 4,
         min_bandwidth_y: Array | float = 1e-4,
         min_bandwidth_z: Array | float = 1e-4,
+        extrapolation_widening: bool = True,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
         self.d_max = d_max
@@ -116,6 +120,7 @@ class ConditionalKDE:
         self.min_neighbours = min_neighbours
         self.min_bandwidth_y = min_bandwidth_y
         self.min_bandwidth_z = min_bandwidth_z
+        self.extrapolation_widening = extrapolation_widening
 
     def fit(self, y: Array, z: Array, bandwidths: Array | None = None) -> ConditionalKDE:
         """Store the samples (N, K) and (N, L); bandwidths (K+L,) given or from the rule of thumb."""
@@ -164,7 +169,11 @@ class ConditionalKDE:
             dist, idx = dist[inside], idx[inside]
         d = dist**2  # Eq. 5.21 (squared Mahalanobis distance)
         w = np.exp(-0.5 * (d - d.min()))  # Eq. 5.23, shifted for numerical range
-        return WeightedSamples(self.z_[idx], w / w.sum(), self.h_z_, extrapolated)
+        h_z = self.h_z_
+        if extrapolated and self.extrapolation_widening:
+            # Far from every sample the expert knows less: widen its kernels by the distance ratio.
+            h_z = h_z * max(1.0, float(dist.min()) / np.sqrt(self.d_max))
+        return WeightedSamples(self.z_[idx], w / w.sum(), h_z, extrapolated)
 
     # State for model files.
 
@@ -185,4 +194,5 @@ class ConditionalKDE:
             "d_max": self.d_max,
             "max_neighbours": self.max_neighbours,
             "min_neighbours": self.min_neighbours,
+            "extrapolation_widening": self.extrapolation_widening,
         }

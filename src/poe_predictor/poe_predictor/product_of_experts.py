@@ -128,10 +128,12 @@ class PoEPredictor:
     the local and shape experts know only part of the motion (impenetrability at the patch,
     feasibility of a part's motion near the ground) and with the global expert's narrow scale
     their few neighbours made spiky densities in the dimensions they cannot know, which vetoed
-    true motions. Measured on simulated pushes (mixed scenario), what works is a narrow local
-    expert (local_bandwidth_scale 0.3: its constraint on the patch's normal motion is then sharp)
-    with many neighbours (local_max_neighbours 256: smooth in the dimensions it cannot know),
-    and broad shape experts (shape_bandwidth_scale 12). Separate scales per expert are a
+    true motions. The defaults were tuned as the thesis did (Sec. 5.4.1.4: "tuned by hand on a
+    test set from Experiment 1"), here on held-out trials 200-259 of the Experiment-1 pool
+    (mixed-nominal-1) with 200 training trials: global E_av 0.257 / 0.229 / 0.193 / 0.170 / 0.176
+    at bandwidth_scale 1.0 / 0.4 / 0.2 / 0.1 / 0.07 (the simulated pushes are deterministic, so a
+    narrow, almost nearest-neighbour kernel wins); with it, local_bandwidth_scale 1.0 (E_av 0.176)
+    beat 0.3 and 3.0, and shape_bandwidth_scale 12 beat 4. Separate scales per expert are a
     deviation from the thesis' one hand-tuned scale; local_max_neighbours and
     shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
@@ -143,7 +145,7 @@ class PoEPredictor:
 
     def __init__(
         self,
-        bandwidth_scale: float = 1.0,
+        bandwidth_scale: float = 0.1,
         d_max: float = 16.0,
         max_neighbours: int = 48,
         min_neighbours: int = 4,
@@ -154,7 +156,7 @@ class PoEPredictor:
         mean_shift_steps: int = 4,
         refine_members: int = 4,
         rest_fraction: float = 0.2,
-        local_bandwidth_scale: float = 0.3,
+        local_bandwidth_scale: float = 1.0,
         shape_bandwidth_scale: float = 12.0,
         local_max_neighbours: int | None = 256,
         shape_max_neighbours: int | None = None,
