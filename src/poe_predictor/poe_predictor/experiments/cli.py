@@ -14,6 +14,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -137,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else trials.default_cache_dir()
     jobs = args.jobs if args.jobs > 0 else (os.cpu_count() or 1)
+    model_dir = out / ".models"  # fitted models shared by the run's units, removed at the end
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     all_results: list[dict] = []
     settings: dict[int, dict] = {}
@@ -178,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
             s["methods"],
             seed=args.seed,
             num_points=args.points,
+            model_dir=str(model_dir),
         )
         if "sim_nominal" in s["methods"] and exp.test is not None:
             notes.setdefault(exp_id, []).append(
@@ -206,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
             + ("" if exp.test is None else f" (training) and {settings[exp_id]['test_pool']} (test)")
             + f"; training sizes {sizes}; wall {timings[exp_id]:.0f} s",
         )
+    shutil.rmtree(model_dir, ignore_errors=True)
     summary = report.aggregate(all_results)
     thesis = report.thesis_results()
     rows = report.table_rows(summary, methods_run)

@@ -3,15 +3,23 @@ training size, fold): fit on the fold's training trials, predict every trial of 
 set open loop (initial object pose, shape and finger trajectory only), score it with Eqs.
 5.25-5.28. Units run on local cores (joblib) or on a Dask cluster; each unit loads its trials from
 the cached pool directories, so workers need only the shared file system.
+
+Models are fitted once per (method, hyper-parameters, seed, training pool, training trials): a
+unit saves its model (model_io, npz + JSON) under the run's model directory, and a later unit with
+the same key loads it instead of fitting again (Experiments 1, 4 and 5 learn on the same folds of
+the same pool). A worker that cannot see the directory just fits.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import sys
 import time
 import traceback
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,6 +27,7 @@ import numpy as np
 from poe_predictor.cross_validation import k_fold_splits
 from poe_predictor.experiments.definitions import METHODS, Experiment, MethodVariant
 from poe_predictor.methods import predictor_class
+from poe_predictor.model_io import ModelFormatError, load_model, save_model
 
 
 def make_predictor(variant: MethodVariant, seed: int) -> Any:
@@ -48,6 +57,7 @@ class Unit:
     num_points: int
     render_trial: int  # index into test_idx whose poses are returned for the picture, -1 = none
     allow_other_kind: bool = False  # predict test objects of another kind than the training's (Exp. 5)
+    model_dir: str = ""  # where fitted models are shared between units ("" = never saved)
 
 
 def plan_units(
@@ -61,6 +71,7 @@ def plan_units(
     seed: int = 0,
     num_points: int = 500,
     sizes: list[int] | None = None,
+    model_dir: str = "",
 ) -> tuple[list[Unit], list[int]]:
     """Units of one experiment and the effective training sizes (see definitions module docstring)."""
     if experiment.test is None:
@@ -98,9 +109,40 @@ def plan_units(
                         num_points=num_points,
                         render_trial=0 if fold == 0 and size == eff[-1] else -1,
                         allow_other_kind=experiment.allow_other_kind,
+                        model_dir=model_dir,
                     )
                 )
     return units, eff
+
+
+def model_key(unit: Unit, variant: MethodVariant) -> str:
+    """What determines a fitted model: method, hyper-parameters, seed, training pool and trials."""
+    document = {
+        "method": variant.method,
+        "params": variant.params,
+        "seed": unit.seed,
+        "train": Path(unit.train_dir).name,
+        "train_count": unit.train_count,
+        "train_idx": list(unit.train_idx),
+    }
+    return hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:32]
+
+
+def fitted_predictor(unit: Unit, variant: MethodVariant, train_pool: list) -> tuple[Any, bool]:
+    """(the unit's fitted predictor, whether it was loaded from the run's model directory)."""
+    path = Path(unit.model_dir) / f"{variant.method}-{model_key(unit, variant)}.npz" if unit.model_dir else None
+    if path is not None and path.is_file():
+        try:
+            return load_model(path, expected_method=variant.method), True
+        except ModelFormatError:
+            pass  # e.g. a half-written file of a crashed run: fit again
+    predictor = make_predictor(variant, unit.seed).fit([train_pool[i] for i in unit.train_idx])
+    if path is not None:
+        try:
+            save_model(path, predictor)
+        except OSError:
+            pass  # a worker without the shared directory
+    return predictor, False
 
 
 def run_unit(unit: Unit) -> dict[str, Any]:
@@ -115,6 +157,7 @@ def run_unit(unit: Unit) -> dict[str, Any]:
         "fold": unit.fold,
         "per_trial": [],
         "fit_s": 0.0,
+        "model_reused": False,
         "predict_s": 0.0,
         "error": None,
         "render": None,
@@ -130,7 +173,7 @@ def run_unit(unit: Unit) -> dict[str, Any]:
             # The nominal physics engine's trajectory of the same sampled push (same seed and index).
             predictor = None
         else:
-            predictor = make_predictor(variant, unit.seed).fit([train_pool[i] for i in unit.train_idx])
+            predictor, result["model_reused"] = fitted_predictor(unit, variant, train_pool)
         result["fit_s"] = time.perf_counter() - start
         start = time.perf_counter()
         for k, (index, trial) in enumerate(zip(unit.test_idx, test)):
