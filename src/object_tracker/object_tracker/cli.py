@@ -9,11 +9,20 @@ import time
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
-    from object_tracker.trial_tracking import TrackingFailedError, TrackingInputError, track_directory
+    from object_tracker.trial_tracking import (
+        TrackingFailedError,
+        TrackingInputError,
+        offline_settings,
+        track_directory,
+    )
 
     start = time.perf_counter()
     try:
-        meta = track_directory(args.in_dir, args.out, jobs=args.jobs, init=args.init)
+        if args.recheck_frames < 0:
+            raise ValueError(f"--recheck-frames: must be >= 0, got {args.recheck_frames}")
+        below = None if args.max_below_table < 0 else args.max_below_table
+        settings = offline_settings(args.recheck_frames, below)
+        meta = track_directory(args.in_dir, args.out, jobs=args.jobs, init=args.init, settings=settings)
     except (TrackingInputError, TrackingFailedError, FileExistsError, ValueError) as exc:
         print(f"pushcell track: error: {exc}", file=sys.stderr)
         return 2
@@ -46,5 +55,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="image",
         help="initialise from the first image alone (default) or by refining the bag's first ground-truth pose "
         "(like the thesis's hand initialisation)",
+    )
+    p.add_argument(
+        "--recheck-frames",
+        type=int,
+        default=5,
+        help="try a re-detection after this many frames in a row below the good confidence (0 = never)",
+    )
+    p.add_argument(
+        "--max-below-table",
+        type=float,
+        default=0.01,
+        help="reject fitted poses sunk more than this (m) into the table (negative = no check)",
     )
     p.set_defaults(func=_cmd_track)

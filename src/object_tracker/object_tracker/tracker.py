@@ -17,7 +17,14 @@
   0.5 lost (BLORT: 0.5 good, 0.3 fair, 0.12 lost);
 - loss: below `lost_confidence` for `lost_frames` frames the track is lost; every lost frame
   tries a re-detection with the resting-pose search (object_tracker.initialization) around the
-  last known position, then anywhere on the table.
+  last known position, then anywhere on the table;
+- re-check (`recheck_frames` > 0, off by default): after that many frames in a row below
+  `good_confidence` (a track that slid onto a wrong pose after a topple keeps a fair confidence
+  and is never "lost"), a re-detection is tried as well and taken when its confidence is higher
+  by `recheck_margin`;
+- below the table (`max_below_table` m, off by default): a fitted pose whose lowest vertex is
+  further below z = 0 scores confidence 0 (the soft table prior lets go beyond 1.5 cm, and a
+  single view can fit a toppled polyflap's edges with a pose sunk 15 cm into the table).
 """
 
 from __future__ import annotations
@@ -62,6 +69,9 @@ class TrackerSettings:
     table_weight: float = 0.1  # soft table contact (edges.TablePrior), 0 = off
     resting_check_confidence: float = 0.95
     resting_snap_deg: float = 12.0
+    recheck_frames: int = 0  # 0 = off
+    recheck_margin: float = 0.05
+    max_below_table: float | None = None  # m; None = off
 
 
 class EdgeTracker:
@@ -96,6 +106,7 @@ class EdgeTracker:
         self.pose: Array | None = None  # body in world
         self._previous: Array | None = None
         self._low_frames = 0
+        self._fair_frames = 0
         self.lost = True
         self.confidence = 0.0
         self._initializer = None
@@ -107,6 +118,7 @@ class EdgeTracker:
         self.pose = np.asarray(world_from_body, dtype=float).copy()
         self._previous = None
         self._low_frames = 0
+        self._fair_frames = 0
         self.lost = False
 
     def reset(self) -> None:
@@ -167,7 +179,7 @@ class EdgeTracker:
         image = prepare_image(rgb, self._region(hypotheses))
         best_pose, best_conf = None, -1.0
         for k, hyp in enumerate(hypotheses):
-            pose, conf = self.refine(image, hyp)
+            pose, conf = self._refine_on_table(image, hyp)
             if conf > best_conf:
                 best_pose, best_conf = pose, conf
             if best_conf >= self.settings.good_confidence and k >= (1 if prior_pose is not None else 0):
@@ -177,7 +189,7 @@ class EdgeTracker:
             # pose snapped onto it, which undoes a slow drift into a spurious tilt.
             snapped = self.snap_to_resting(best_pose)
             if snapped is not None:
-                pose, conf = self.refine(image, snapped, planar_rounds=len(self.settings.radii) - 1)
+                pose, conf = self._refine_on_table(image, snapped, planar_rounds=len(self.settings.radii) - 1)
                 if conf > best_conf + 0.01:
                     best_pose, best_conf = pose, conf
         self.confidence = best_conf
@@ -191,8 +203,29 @@ class EdgeTracker:
             # Keep the prediction, do not accept a poor fit as the new pose.
             return TrackResult(self.pose.copy(), best_conf, False)
         self._low_frames = 0
+        self._fair_frames = self._fair_frames + 1 if best_conf < self.settings.good_confidence else 0
+        if self.settings.recheck_frames and self._fair_frames >= self.settings.recheck_frames:
+            self._fair_frames = 0
+            found = self._recheck(rgb, best_pose, best_conf)
+            if found is not None:
+                return found
         self._previous, self.pose = self.pose, best_pose
         return TrackResult(best_pose.copy(), best_conf, False)
+
+    def _recheck(self, rgb: np.ndarray, pose: Array, conf: float) -> TrackResult | None:
+        """A re-detection around pose; its result when more confident by recheck_margin, else None."""
+        image = prepare_image(rgb)
+        found = self.initializer().search(image, rgb, near=pose[:3, 3])
+        if found is None or found[1] < conf + self.settings.recheck_margin:
+            return None
+        # Of the look-alike views, continue with the one nearest the current pose.
+        candidate = min((found[0] @ s for s in self.symmetries), key=lambda p: _rotation_distance(p, pose))
+        candidate, new_conf = self._refine_on_table(image, candidate)
+        if new_conf < conf + self.settings.recheck_margin:
+            return None
+        self.set_pose(candidate)
+        self.confidence = new_conf
+        return TrackResult(candidate.copy(), new_conf, False, redetected=True)
 
     def snap_to_resting(self, world_from_body: Array) -> Array | None:
         """The nearest stable resting pose on the table (same yaw and centre-of-mass x, y) when
@@ -252,6 +285,14 @@ class EdgeTracker:
         return TrackResult(pose.copy(), conf, False, redetected=True)
 
     # Edge fitting.
+
+    def _refine_on_table(self, image: EdgeImage, world_from_body: Array, **kwargs) -> tuple[Array, float]:
+        """refine(), with confidence 0 for a result below the table (settings.max_below_table)."""
+        pose, conf = self.refine(image, world_from_body, **kwargs)
+        limit = self.settings.max_below_table
+        if limit is not None and float((self.shape.vertices() @ pose[:3, :3].T)[:, 2].min() + pose[2, 3]) < -limit:
+            return pose, 0.0
+        return pose, conf
 
     def refine(
         self,

@@ -15,7 +15,12 @@ Per bag, the EdgeTracker runs over the images in stamp order:
 - frames where the track is lost hold the last tracked pose (a real recording has nothing
   better); frames before the first found pose take that first pose (the object rests during the
   first second of every push);
-- the tracked pose at every finger stamp is the one of the latest image at or before it.
+- the tracked pose at every finger stamp is the one of the latest image at or before it;
+- settings (`offline_settings`): the tracker's defaults plus two guards that are off in the live
+  node: a pose sunk more than 1 cm into the table scores 0 (max_below_table; at 320x240 a toppled
+  polyflap's edges were fitted 17 cm under the table in one of 10 trials, 143 mm mean error, and
+  the track never recovered), and after 5 frames in a row below the good confidence a
+  re-detection is tried (recheck_frames). Offline, the cost of a re-detection is no dropped frame.
 
 Output: a trial bag with /object/pose = the tracked poses at the finger stamps, the bag's ground
 truth moved to /object/true_pose, the tracker's confidence per image on /object/confidence
@@ -64,6 +69,13 @@ TRUE_POSE_TOPIC = "/object/true_pose"
 CONFIDENCE_TOPIC = "/object/confidence"
 DROPPED_TOPICS = (IMAGE_TOPIC, CAMERA_INFO_TOPIC)
 INIT_MODES = ("image", "truth")
+
+
+def offline_settings(recheck_frames: int = 5, max_below_table: float | None = 0.01) -> TrackerSettings:
+    """The tracker settings of `pushcell track` (module docstring)."""
+    return TrackerSettings(recheck_frames=recheck_frames, max_below_table=max_below_table)
+
+
 METADATA_NAME = "pushes.json"
 
 
@@ -180,7 +192,7 @@ def track_images(data: TrialImages, init: str = "image", settings: TrackerSettin
     """Run the EdgeTracker over every image of a bag (see the module docstring)."""
     if init not in INIT_MODES:
         raise ValueError(f"init: {init!r} is not one of {', '.join(INIT_MODES)}")
-    tracker = EdgeTracker(data.trial.shape, data.camera, data.world_from_camera, settings)
+    tracker = EdgeTracker(data.trial.shape, data.camera, data.world_from_camera, settings or offline_settings())
     n = len(data.image_messages)
     poses: list[Array | None] = [None] * n
     conf = np.zeros(n)
@@ -259,7 +271,7 @@ def track_trial_bag(
     cv2.setNumThreads(1)  # one core per bag (--jobs decides the parallelism)
     wall = time.perf_counter()
     data = read_trial_images(in_path)
-    tracked = track_images(data, init, settings)
+    tracked = track_images(data, init, settings or offline_settings())
     trial = data.trial
     object_poses = poses_at(trial.finger_stamps_ns, data.image_stamps_ns, tracked.poses)
     truth = poses_at(trial.finger_stamps_ns, trial.object_stamps_ns, trial.object_poses)
@@ -334,7 +346,7 @@ def track_directory(
     existing = [b.name for b in bags if (out_dir / b.name).exists()]
     if existing:
         raise FileExistsError(f"{out_dir}: trial bags already exist ({existing[0]} ...)")
-    settings = settings or TrackerSettings()
+    settings = settings or offline_settings()
     pairs = [(os.fspath(b), os.fspath(out_dir / b.name)) for b in bags]
     start = time.perf_counter()
     if jobs == 1 or len(pairs) == 1:
