@@ -15,6 +15,15 @@ Sec. 5.4.4) and a seed; trial i of a (scenario, seed) has the same sampled push 
 for any count and any physics preset, so caches are shared between experiments and the nominal
 trial i is the nominal physics engine's replay of reality trial i's push.
 
+A `tracked` pool stands for the real cell's recordings (Sec. 5.4.4: the real robot's object poses
+came from a model-based vision tracker): the pushes are rendered by the cell camera
+(`pushcell sim pushes --camera-size WxH`) and tracked with `pushcell track` (object_tracker's
+edge tracker, initialised from the first image alone), so its /object/pose is the tracked pose,
+the ground truth kept aside on /object/true_pose (the camera sees the finger, not the rest of
+the arm: batch pushes move a free finger). As in the thesis, the tracked poses are then
+everything the experiment knows: the training data, the test trials' initial poses and the
+"ground truth" the predictions are scored against.
+
 Method names are the predictor CLI's `--method` names; a ":variant" suffix names a
 hyper-parameter variant (physics_poe:low_t / :high_t = the Boltzmann temperature of Eq. 6.7).
 `sim_nominal` is not a learned predictor: the nominal physics engine's own trajectory for the
@@ -30,12 +39,15 @@ DEFAULT_FOLDS = 10
 
 @dataclass(frozen=True)
 class TrialPool:
-    """The trials of one `pushcell sim pushes` call: scenario, shape file (share/sim_bridge/config), physics, seed."""
+    """The trials of one `pushcell sim pushes` call: scenario, shape file (share/sim_bridge/config), physics, seed;
+    tracked: rendered at camera_size (width, height) and the object poses replaced by `pushcell track`'s."""
 
     scenario: str
     physics: str = "nominal"
     seed: int = 1
     shape: str = "standard_polyflap"
+    tracked: bool = False
+    camera_size: tuple[int, int] = (320, 240)
 
 
 @dataclass(frozen=True)
@@ -95,7 +107,12 @@ METHODS: dict[str, MethodVariant] = {
 
 _CORE = ("global", "poe", "lwpr")
 MIXED = TrialPool("mixed")
-REALITY_MIXED = TrialPool("mixed", physics="reality")
+# "The real cell": reality physics seen through the camera and the vision tracker.
+TRACKED_REALITY_MIXED = TrialPool("mixed", physics="reality", tracked=True)
+TRACKED_NOTE = (
+    "reality poses are the vision tracker's (pushcell track, {}x{} camera, initialised from the first image), "
+    "used as the ground truth the predictions are scored against, as the thesis did with its real robot"
+).format(*TRACKED_REALITY_MIXED.camera_size)
 
 EXPERIMENTS: dict[int, Experiment] = {
     e.id: e
@@ -176,28 +193,28 @@ EXPERIMENTS: dict[int, Experiment] = {
         Experiment(
             8,
             "'Real': train and test on reality physics (9, 90, 900 trials)",
-            REALITY_MIXED,
+            TRACKED_REALITY_MIXED,
             None,
             (*_CORE, "physics_poe:low_t"),
             trials=1000,  # 9/10 of 1000 = 900 training trials per fold
             sizes=(9, 90, 900),
             figures=("fig_5_24", "fig_6_2"),
-            notes="object poses are the simulator's ground truth of the reality physics, not the vision tracker",
+            notes=TRACKED_NOTE + "; training poses are tracked too",
         ),
         Experiment(
             9,
             "'Real': train on nominal simulation ground truth, test on reality",
             MIXED,
-            REALITY_MIXED,
+            TRACKED_REALITY_MIXED,
             (*_CORE, "physics_poe:low_t", "sim_nominal"),
             trials=1000,
             test_trials=1000,
             quick_methods=("global", "poe", "sim_nominal"),
             figures=("fig_6_2",),
             notes=(
-                "test poses are ground truth of the reality physics (no vision tracker); sim_nominal = the nominal "
-                "trial with the same seed and index (same sampled push, nominal physics), not a replay of the "
-                "recorded finger poses"
+                "training poses are the nominal simulator's ground truth; test: " + TRACKED_NOTE + "; sim_nominal = "
+                "the nominal trial with the same seed and index (same sampled push, nominal physics), not a replay "
+                "of the recorded finger poses"
             ),
         ),
     ]

@@ -6,6 +6,10 @@ Trial i of a (scenario, seed) does not depend on the count, so a cached pool wit
 serves any smaller request (its first `count` trials). The simulation version (`pushcell sim
 version`, recorded in each pool's pushes.json) changes whenever the simulator would write other
 trials, so pools of an older simulator are never reused: they are left alone and regenerated.
+
+A tracked pool (TrialPool.tracked) is cached as `...-sim<version>-tracked<W>x<H>/`: generated with
+the camera's images into a scratch directory, tracked from there by `pushcell track` (a
+subprocess: object_tracker's CLI) into the pool directory, the images deleted afterwards.
 """
 
 from __future__ import annotations
@@ -74,8 +78,12 @@ def simulator_version() -> str:
     return version
 
 
+def _tracked_suffix(pool: TrialPool) -> str:
+    return f"-tracked{pool.camera_size[0]}x{pool.camera_size[1]}" if pool.tracked else ""
+
+
 def pool_dir_name(pool: TrialPool, count: int, sim_version: str) -> str:
-    return f"{pool.scenario}-{pool.physics}-{pool.seed}-{count}-sim{sim_version}"
+    return f"{pool.scenario}-{pool.physics}-{pool.seed}-{count}-sim{sim_version}{_tracked_suffix(pool)}"
 
 
 def pool_sim_version(directory: Path) -> str | None:
@@ -94,7 +102,7 @@ def find_cached_pool(cache: Path, pool: TrialPool, count: int, sim_version: str)
     if not cache.is_dir():
         return None
     prefix = rf"{re.escape(pool.scenario)}-{re.escape(pool.physics)}-{pool.seed}"
-    pattern = re.compile(rf"^{prefix}-(\d+)-sim{re.escape(str(sim_version))}$")
+    pattern = re.compile(rf"^{prefix}-(\d+)-sim{re.escape(str(sim_version))}{re.escape(_tracked_suffix(pool))}$")
     best: tuple[int, Path] | None = None
     for entry in cache.iterdir():
         m = pattern.match(entry.name)
@@ -117,6 +125,10 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
     partial = cache / (final.name + f".partial-{os.getpid()}")
     if partial.exists():
         shutil.rmtree(partial)
+    # A tracked pool's bags with images go to a scratch directory first.
+    generated = cache / (final.name + f".images-{os.getpid()}") if pool.tracked else partial
+    if generated.exists():
+        shutil.rmtree(generated)
     command = [
         *_pushcell_command(),
         "sim",
@@ -130,18 +142,22 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
         "--seed",
         str(pool.seed),
         "--out",
-        str(partial),
+        str(generated),
         "--jobs",
         str(max(1, jobs)),
         "--physics",
         pool.physics,
     ]
+    if pool.tracked:
+        command += ["--camera-size", f"{pool.camera_size[0]}x{pool.camera_size[1]}"]
     log(f"generating {count} trials: {' '.join(command[1:])}")
     start = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
-        shutil.rmtree(partial, ignore_errors=True)
+        shutil.rmtree(generated, ignore_errors=True)
         raise TrialGenerationError(f"pushcell sim pushes failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    if pool.tracked:
+        _track_pool(generated, partial, jobs, log)
     written = pool_sim_version(partial)
     if written != version:
         shutil.rmtree(partial, ignore_errors=True)
@@ -154,6 +170,20 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
         shutil.rmtree(partial, ignore_errors=True)
     log(f"  {count} trials in {time.perf_counter() - start:.0f} s -> {final}")
     return final
+
+
+def _track_pool(images: Path, out: Path, jobs: int, log) -> None:
+    """`pushcell track images --out out`, then delete images (also when tracking fails)."""
+    command = [*_pushcell_command(), "track", str(images), "--out", str(out), "--jobs", str(max(1, jobs))]
+    log(f"tracking: {' '.join(command[1:])}")
+    try:
+        done = subprocess.run(command, capture_output=True, text=True)
+    finally:
+        shutil.rmtree(images, ignore_errors=True)
+    if done.returncode != 0:
+        shutil.rmtree(out, ignore_errors=True)
+        raise TrialGenerationError(f"pushcell track failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    log(f"  {done.stdout.strip()}")
 
 
 @functools.lru_cache(maxsize=16)

@@ -1,0 +1,58 @@
+"""Tracked trial pools of the 'real' experiments (8, 9): rendered by `pushcell sim pushes
+--camera-size`, tracked by `pushcell track`, cached under their own directory name."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from poe_predictor.experiments import trials
+from poe_predictor.experiments.definitions import EXPERIMENTS, TrialPool
+from pushcell_common.trial_bag import find_trial_bags, load_trials, read_trial
+
+
+def test_the_real_experiments_use_tracked_reality_poses():
+    eight, nine = EXPERIMENTS[8], EXPERIMENTS[9]
+    assert eight.train.tracked and eight.train.physics == "reality" and eight.test is None
+    assert not nine.train.tracked and nine.train.physics == "nominal"
+    assert nine.test.tracked and nine.test.physics == "reality"
+    assert "tracker" in eight.notes and "tracker" in nine.notes
+    assert all(not e.train.tracked and (e.test is None or not e.test.tracked) for i, e in EXPERIMENTS.items() if i < 8)
+
+
+def test_tracked_and_ground_truth_pools_are_cached_apart(tmp_path):
+    truth, tracked = TrialPool("mixed", "reality", 7), TrialPool("mixed", "reality", 7, tracked=True)
+    small = TrialPool("mixed", "reality", 7, tracked=True, camera_size=(160, 120))
+    assert trials.pool_dir_name(tracked, 20, "3") == "mixed-reality-7-20-sim3-tracked320x240"
+    for pool in (truth, tracked):
+        d = tmp_path / trials.pool_dir_name(pool, 20, "3")
+        d.mkdir()
+        (d / "pushes.json").write_text(json.dumps({"count": 20, "sim_version": 3}))
+    assert trials.find_cached_pool(tmp_path, truth, 10, "3").name == "mixed-reality-7-20-sim3"
+    assert trials.find_cached_pool(tmp_path, tracked, 10, "3").name == "mixed-reality-7-20-sim3-tracked320x240"
+    assert trials.find_cached_pool(tmp_path, small, 10, "3") is None
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_ensure_pool_renders_tracks_and_caches_a_tracked_pool(tmp_path):
+    pool = TrialPool("mixed", "reality", 3, tracked=True, camera_size=(320, 240))
+    lines: list[str] = []
+    directory = trials.ensure_pool(pool, 2, cache=tmp_path, jobs=1, log=lines.append)
+    assert directory.name == trials.pool_dir_name(pool, 2, trials.simulator_version())
+    assert [p.name for p in tmp_path.iterdir()] == [directory.name]  # the images are gone
+    assert any(line.startswith("tracking:") for line in lines)
+    meta = json.loads((directory / "pushes.json").read_text())
+    assert meta["physics"] == "reality" and meta["tracking"]["camera"]["width"] == 320
+    assert meta["tracking"]["pos_err_mm_mean"] < 3.0
+    loaded = load_trials(directory)
+    assert len(loaded) == 2 and all(t.has_object_trajectory for t in loaded)
+    for bag in find_trial_bags(directory):
+        tracked = read_trial(bag)
+        assert meta["trials"][int(bag.name[-4:])]["tracking"]["frames"] == len(tracked.finger_poses)
+    # Served from the cache the second time (no new generation).
+    lines.clear()
+    assert trials.ensure_pool(pool, 1, cache=tmp_path, log=lines.append) == directory and not lines
+    assert np.all(np.isfinite(loaded[0].object_poses))
