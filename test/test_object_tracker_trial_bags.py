@@ -74,6 +74,12 @@ def test_rendered_pushes_are_tracked_into_valid_trial_bags_close_to_ground_truth
         ]
         pos, rot = np.array(errors).T
         assert pos.max() < 4.0 and pos.mean() < 2.0 and rot.mean() < 2.0, (pos.max(), pos.mean(), rot.mean())
+        # In the object's own frame too (not a look-alike flange-swapped pose).
+        plain = [
+            pose_errors(pose_vector_to_matrix(a), pose_vector_to_matrix(b), [np.eye(4)])[1]
+            for a, b in zip(out.object_poses, source.object_poses)
+        ]
+        assert np.mean(plain) < 2.0
         row = meta["trials"][i]["tracking"]
         assert row["pos_err_mm_mean"] == pytest.approx(pos.mean()) and row["frames"] == 46
     size = {d: sum(f.stat().st_size for f in (d / trial_name(0)).iterdir()) for d in (images, tracked)}

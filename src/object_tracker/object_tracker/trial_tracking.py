@@ -9,9 +9,11 @@ A bag without any of them is refused naming the bag and the topic.
 Per bag, the EdgeTracker runs over the images in stamp order:
 - initialisation (`init`): "image" (default) finds the object in the first frame without being
   told its pose (initialization.RestingPoseSearch over the stable resting poses), re-trying on
-  later frames until found; "truth" refines the bag's first ground-truth pose on the first frame,
-  the counterpart of the thesis's hand initialisation (Sec. 5.4.4). The tracker's API does not
-  need a prior, so "image" uses no ground truth at all;
+  later frames until found, and of look-alike poses takes the one with the body z axis up
+  (`_upright_frame`: which flange is which, as the thesis's operator told its tracker); "truth"
+  refines the bag's first ground-truth pose on the first frame, the counterpart of the thesis's
+  hand initialisation (Sec. 5.4.4). The tracker's API does not need a prior, so "image" uses no
+  ground truth at all;
 - frames where the track is lost hold the last tracked pose (a real recording has nothing
   better); frames before the first found pose take that first pose (the object rests during the
   first second of every push);
@@ -46,7 +48,7 @@ import numpy as np
 
 from object_tracker.images import ImageError, image_to_rgb
 from object_tracker.model import Camera, body_symmetries, pose_errors
-from object_tracker.tracker import EdgeTracker, TrackerSettings
+from object_tracker.tracker import EdgeTracker, TrackerSettings, TrackResult
 from pushcell_common.rigid_body import Array, matrix_to_pose_vector, pose_vector_to_matrix
 from pushcell_common.trial_bag import (
     FINGER_TOPIC,
@@ -211,6 +213,8 @@ def track_images(data: TrialImages, init: str = "image", settings: TrackerSettin
             init_conf = float(result.confidence)
         else:
             result = tracker.update(rgb)
+        if init == "image" and not any(p is not None for p in poses[:k]) and result.pose is not None:
+            result = _upright_frame(tracker, rgb, result)
         conf[k] = result.confidence
         if result.pose is not None and not result.lost:
             poses[k] = result.pose
@@ -226,6 +230,26 @@ def track_images(data: TrialImages, init: str = "image", settings: TrackerSettin
             held = poses[k]
         out[k] = matrix_to_pose_vector(held)
     return TrackedImages(out, conf, lost, init_conf, found[0], cpu)
+
+
+def _upright_frame(tracker: EdgeTracker, rgb: np.ndarray, found: TrackResult) -> TrackResult:
+    """Of the look-alike poses (body symmetries) of the first pose found from the image, the one
+    with the body z axis most nearly up, when it fits about as well (confidence within 0.1).
+
+    Deviation, standing in for the thesis's hand initialisation: a person tells the tracker which
+    flange is which; at 320x240 the standard polyflap's two flanges look alike up to the 4 mm plate
+    thickness, and the image alone picked the swapped frame in one of 10 trials. Every push starts
+    with the object in the scenario's resting pose, body z up (sim_bridge.pushes.resting_pose).
+    """
+    upright = max((found.pose @ s for s in tracker.symmetries), key=lambda p: p[2, 2])
+    if np.allclose(upright, found.pose):
+        return found
+    alternative = tracker.initialize(rgb, upright)
+    if alternative.pose is not None and alternative.confidence >= found.confidence - 0.1:
+        return alternative
+    tracker.set_pose(found.pose)
+    tracker.confidence = found.confidence
+    return found
 
 
 def _at_or_before(stamps: Array, stamp: int) -> int:
