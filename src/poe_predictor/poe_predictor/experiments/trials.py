@@ -9,7 +9,9 @@ trials, so pools of an older simulator are never reused: they are left alone and
 
 A tracked pool (TrialPool.tracked) is cached as `...-sim<version>-tracked<W>x<H>/`: generated with
 the camera's images into a scratch directory, tracked from there by `pushcell track` (a
-subprocess: object_tracker's CLI) into the pool directory, the images deleted afterwards.
+subprocess: object_tracker's CLI) into the pool directory, the images deleted afterwards. Its
+name carries the simulation version but no tracker version: after changing the tracker, delete the
+`*-tracked*` pools to track again.
 """
 
 from __future__ import annotations
