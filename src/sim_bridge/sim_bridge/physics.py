@@ -7,9 +7,9 @@ bodies' coefficients, so object-table is 0.5 and finger-object 0.15). Outcomes d
 solver iterations and the step size, so they are fixed here and every world is built from a
 `PhysicsSettings` value.
 
-`REALITY` is a small perturbation of `NOMINAL` (friction, mass, centre of mass, contact
-stiffness) standing in for "the real cell" of the later experiments (thesis Sec. 5.4.4: a
-simulator tuned by hand never matches reality exactly).
+`REALITY` stands in for "the real cell" of Experiments 8 and 9: a real sheet-metal polyflap on a
+real table, with other friction and an offset centre of mass (thesis Sec. 5.4.4: a
+simulator tuned by hand does not match reality, especially its frictional interactions).
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ from dataclasses import asdict, dataclass, replace
 # pushes` writes for the same scenario, seed and preset (physics, sampling, finger control), so
 # cached trial pools made by an older simulator are regenerated. pushes.json records it and
 # `pushcell sim version` prints it. 1: pools without a recorded version; 2: contact ERP 0.2
-# (was 1.0), finger limited to 40 N and 0.5 m/s (was 200 N, unlimited speed).
-SIM_VERSION = 2
+# (was 1.0), finger limited to 40 N and 0.5 m/s (was 200 N, unlimited speed); 3: REALITY a real
+# sheet-metal flap on a real table (friction, centre of mass).
+SIM_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -75,16 +76,24 @@ class PhysicsSettings:
 
 NOMINAL = PhysicsSettings()
 
-# The "reality" set: 20 % more table friction, 10 % less object friction, 8 % heavier, centre of
-# mass 3 mm off along the hinge and 2 mm higher, slightly soft contacts (a sheet-metal flap on a
-# real table), a little spinning friction.
+# The "reality" set: a real sheet-metal polyflap on a real table.
+# - object-table friction 0.30 (table 0.6 x object 0.5; sheet steel on a wooden or laminated table
+#   is about 0.2-0.35, nominal 0.5): the flap slides where the nominal one tips over;
+# - finger-object friction 0.80 (1.6 x 0.5; a rubber fingertip on sheet metal, nominal 0.15,
+#   nearly PTFE): the finger drags the flap along instead of slipping over its face;
+# - the centre of mass 2 mm along the hinge, 4 mm towards it and 3 mm higher (a heavier upright
+#   flange: sheet thickness and bend tolerances);
+# - 8 % heavier, slightly soft contacts (3e4 N/m, 60 N s/m: 33 um static sink), a little spinning
+#   friction (2 mm).
+# Nominal trials predict these (mixed, seed 1, trials 0-99) with E_av 0.33 (the previous, near
+# nominal set: 0.13); 4 of the 100 topple (nominal: 18).
 REALITY = replace(
     NOMINAL,
-    table_friction=1.2,
-    object_friction=0.45,
+    table_friction=0.6,
+    finger_friction=1.6,
     object_mass_scale=1.08,
-    object_com_offset=(0.003, 0.0, 0.002),
-    object_spinning_friction=0.001,
+    object_com_offset=(0.002, -0.004, 0.003),
+    object_spinning_friction=0.002,
     contact_stiffness=3.0e4,
     contact_damping=60.0,
 )

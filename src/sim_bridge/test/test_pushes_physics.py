@@ -111,6 +111,18 @@ def test_reality_physics_differs_from_nominal():
     assert rotation_angle(nominal[:3, :3].T @ real[:3, :3]) < 0.5
 
 
+def test_reality_flap_slides_where_the_nominal_one_topples_and_topples_pushed_higher():
+    """REALITY's lower object-table friction (0.30, nominal 0.5): a back push at 60 % of the
+    flange's height topples the nominal flap over its hinge but slides the real one along; at
+    80 % the real one topples too."""
+    shape = ObjectShape.standard_polyflap()
+    _, first, last, tilt, _ = _push(shape, "back", 0.6)
+    assert tilt > 70.0 and np.linalg.norm(last[:2, 3] - first[:2, 3]) < 0.03
+    _, first, last, tilt, _ = _push(shape, "back", 0.6, settings=REALITY)
+    assert tilt < 20.0 and np.linalg.norm(last[:2, 3] - first[:2, 3]) > 0.15, tilt
+    assert _push(shape, "back", 0.8, settings=REALITY)[3] > 70.0
+
+
 @pytest.mark.parametrize("index", [28, 50, 59])
 def test_downward_pushes_that_pin_a_flange_keep_it_on_the_table(index):
     """angle_variants seed 1: downward pushes onto angled flanges that pin the object between the
