@@ -51,6 +51,35 @@ def stop_node(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
+def call_in_executor(node, fn, timeout: float = 10.0):
+    """fn() run by the thread that spins the node's executor (a one-shot timer), its result returned.
+
+    rclpy's action client drops a goal response that arrives before a goal sent from another
+    thread is registered ("Ignoring unexpected goal response"); sending from the spinning thread
+    closes that race.
+    """
+    done = threading.Event()
+    box: dict = {}
+
+    def once() -> None:
+        timer.cancel()
+        if done.is_set():
+            return
+        try:
+            box["value"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            box["error"] = exc
+        done.set()
+
+    timer = node.create_timer(0.001, once)
+    finished = done.wait(timeout)
+    node.destroy_timer(timer)
+    assert finished, "the executor did not run the call in time"
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
 class Listener:
     """rclpy node in its own context (the test's domain) spinning in a thread."""
 

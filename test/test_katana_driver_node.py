@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import rclpy
 from builtin_interfaces.msg import Duration
+from node_support import call_in_executor
 from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
@@ -74,7 +75,8 @@ class Client:
         return future.result()
 
     def send(self, traj):
-        handle = self.wait(self.action.send_goal_async(ExecuteTrajectory.Goal(trajectory=traj)), 20)
+        goal = ExecuteTrajectory.Goal(trajectory=traj)
+        handle = self.wait(call_in_executor(self.node, lambda: self.action.send_goal_async(goal)), 20)
         assert handle.accepted
         return handle
 

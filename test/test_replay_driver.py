@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Duration
-from node_support import DATA, Listener, start_node, stop_node
+from node_support import DATA, Listener, call_in_executor, start_node, stop_node
 from rclpy.action import ActionClient
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -95,7 +95,8 @@ def test_driver_reproduces_the_recorded_joint_motion(ros_env):
         client = ActionClient(listener.node, ExecuteTrajectory, "/driver/execute_trajectory")
         assert client.wait_for_server(timeout_sec=60.0), "".join(log[-20:])
         listener.wait_for(lambda: len(states) > 5, 30, "joint states from the driver")
-        goal = client.send_goal_async(ExecuteTrajectory.Goal(trajectory=as_trajectory(times, positions)))
+        goal_msg = ExecuteTrajectory.Goal(trajectory=as_trajectory(times, positions))
+        goal = call_in_executor(listener.node, lambda: client.send_goal_async(goal_msg))
         listener.wait_for(goal.done, 30, "the goal to be accepted")
         assert goal.result().accepted
         sent = stamp_to_ns(states[-1].header.stamp) * 1e-9
