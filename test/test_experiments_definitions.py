@@ -61,6 +61,11 @@ def test_fold_plan_separate_pools_and_nested_training_sizes():
         assert set(per[0].train_idx) < set(per[1].train_idx) < set(per[2].train_idx)  # nested subsets
         assert not set(per[-1].train_idx) & set(per[-1].test_idx)
     assert sum(u.render_trial == 0 for u in units) == 1
+    # The smaller sizes of a curve on the first curve_folds folds only, the largest on all.
+    units, _ = runner.plan_units(curve, "pool", 60, "pool", 60, 3, ["global"], seed=0, curve_folds=1)
+    assert sorted(u.size for u in units if u.fold == 0) == [10, 30, 40]
+    assert [u.size for u in units if u.fold > 0] == [40, 40]
+    assert sum(len(u.test_idx) for u in units if u.size == 40) == 60  # every trial predicted at full size
 
 
 def test_cache_lookup_takes_the_smallest_complete_pool_of_this_sim_version(tmp_path):

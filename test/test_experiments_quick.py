@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from poe_predictor.experiments import cli
+from poe_predictor.experiments import cli, runner
 from poe_predictor.experiments.definitions import EXPERIMENTS
+from poe_predictor.experiments.trials import default_cache_dir as trials_cache
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ARGS = ["1", "--quick", "--trials", "4", "--folds", "2", "--methods", "global", "lwpr", "--points", "200"]
@@ -61,6 +62,32 @@ def test_quick_experiment_1_writes_table_plots_and_json(tmp_path):
     assert cli.main(["merge", "--from", str(out), "--out", str(merged)]) == 0
     assert (merged / "table.csv").read_text() == (out / "table.csv").read_text()
     assert (merged / "fig_5_15.png").read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_an_interrupted_run_resumes_from_its_stored_units(tmp_path, capsys):
+    out = tmp_path / "resume"
+    assert cli.main([*ARGS, "--out", str(out), "--jobs", "1", "--resume"]) == 0
+    first = (out / "table.csv").read_text()
+    assert not (out / "units").exists()  # a complete run leaves no unit store behind
+    # Interrupted run: the store holds finished units, one of them half written.
+
+    exp = EXPERIMENTS[1]
+    payload = json.loads((out / "results.json").read_text())
+    pool = payload["experiments"]["1"]["train_pool"]
+    cache = trials_cache()
+    units, _ = runner.plan_units(exp, str(cache / pool), 4, str(cache / pool), 4, 2, ["global", "lwpr"], num_points=200)
+    store = runner.UnitStore(out / "units")
+    for unit in units[:3]:
+        store.save(unit, runner.run_unit(unit))
+    store.path(units[0]).write_text('{"experiment": 1, "per_')
+    capsys.readouterr()
+    assert cli.main([*ARGS, "--out", str(out), "--jobs", "1", "--resume"]) == 0
+    log = capsys.readouterr().err
+    assert log.count("(stored)") == 2  # the two intact units were not run again, the broken one was
+    assert (out / "table.csv").read_text() == first  # and the table is the same as the uninterrupted run's
+    assert json.loads((out / "results.json").read_text())["complete"] is True
 
 
 @pytest.mark.slow

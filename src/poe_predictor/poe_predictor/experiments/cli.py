@@ -139,6 +139,10 @@ def run(args: argparse.Namespace) -> int:
     cache = Path(args.cache) if args.cache else trials.default_cache_dir()
     jobs = args.jobs if args.jobs > 0 else (os.cpu_count() or 1)
     model_dir = out / ".models"  # fitted models shared by the run's units, removed at the end
+    store = runner.UnitStore(out / "units")  # finished units, kept until the run completes
+    if not args.resume:
+        shutil.rmtree(store.directory, ignore_errors=True)
+        shutil.rmtree(model_dir, ignore_errors=True)
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     all_results: list[dict] = []
     settings: dict[int, dict] = {}
@@ -181,13 +185,14 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             num_points=args.points,
             model_dir=str(model_dir),
+            curve_folds=args.curve_folds or None,
         )
         if "sim_nominal" in s["methods"] and exp.test is not None:
             notes.setdefault(exp_id, []).append(
                 f"sim_nominal: nominal trial i of {Path(train_dir).name} replays the push "
                 f"of reality trial i (same seed and index)"
             )
-        results = runner.execute(units, jobs=jobs, scheduler=args.scheduler, label=f"exp {exp_id}")
+        results = runner.execute(units, jobs=jobs, scheduler=args.scheduler, label=f"exp {exp_id}", store=store)
         all_results += results
         timings[exp_id] = time.perf_counter() - start
         settings[exp_id] = {
@@ -209,7 +214,36 @@ def run(args: argparse.Namespace) -> int:
             + ("" if exp.test is None else f" (training) and {settings[exp_id]['test_pool']} (test)")
             + f"; training sizes {sizes}; wall {timings[exp_id]:.0f} s",
         )
+        pending = ids[ids.index(exp_id) + 1 :]
+        elapsed = time.perf_counter() - wall_start
+        write_outputs(out, args, commit, jobs, elapsed, settings, notes, methods_run, all_results, pending)
+        log(f"experiment {exp_id}: done, outputs so far in {out} ({len(pending)} experiment(s) to go)")
     shutil.rmtree(model_dir, ignore_errors=True)
+    shutil.rmtree(store.directory, ignore_errors=True)
+    write_outputs(out, args, commit, jobs, time.perf_counter() - wall_start, settings, notes, methods_run, all_results)
+    failed = sum(1 for r in all_results if r["error"])
+    print((out / "table.md").read_text())
+    print(
+        f"wrote {out}/table.csv, table.md, results.json and plots in {time.perf_counter() - wall_start:.0f} s "
+        f"({len(all_results)} units, {failed} failed)"
+    )
+    return 0
+
+
+def write_outputs(
+    out: Path,
+    args: argparse.Namespace,
+    commit: str,
+    jobs: int,
+    wall: float,
+    settings: dict[int, dict],
+    notes: dict[int, list[str]],
+    methods_run: dict[int, list[str]],
+    all_results: list[dict],
+    pending: list[int] | None = None,
+) -> list[str]:
+    """table.csv, table.md, results.json, the plots and renders of the experiments run so far
+    (pending: the experiments still to run, recorded in results.json while the run goes on)."""
     summary = report.aggregate(all_results)
     thesis = report.thesis_results()
     rows = report.table_rows(summary, methods_run)
@@ -226,7 +260,6 @@ def run(args: argparse.Namespace) -> int:
         if plots.render_prediction(path, f"Experiment {exp_id}: {EXPERIMENTS[exp_id].title}", panels):
             written.append(path.name)
             renders[exp_id] = path.name
-    wall = time.perf_counter() - wall_start
     payload = {
         "command": "pushcell experiment " + " ".join(args.argv),
         "commit": commit,
@@ -234,7 +267,10 @@ def run(args: argparse.Namespace) -> int:
         "jobs": jobs,
         "scheduler": args.scheduler,
         "quick": bool(args.quick),
+        "resumed": bool(args.resume),  # wall_s then counts this process only
         "wall_s": wall,
+        "complete": not pending,
+        "pending_experiments": list(pending or []),
         "experiments": settings,
         "notes": notes,
         "table": [
@@ -246,19 +282,13 @@ def run(args: argparse.Namespace) -> int:
         "plots": written,
         "renders": renders,
         "units": [
-            {k: v for k, v in r.items() if k not in ("render", "per_trial", "traceback")}
+            {k: v for k, v in r.items() if k not in ("render", "per_trial", "traceback", "unit_key")}
             | {"E_av": [t["E_av"] for t in r["per_trial"]], "E_f": [t["E_f"] for t in r["per_trial"]]}
             for r in all_results
         ],
     }
     report.write_json(out, payload)
-    print((out / "table.md").read_text())
-    failed = sum(1 for r in all_results if r["error"])
-    print(
-        f"wrote {out}/table.csv, table.md, results.json and {len(written)} plots in {wall:.0f} s "
-        f"({len(all_results)} units, {failed} failed)"
-    )
-    return 0
+    return written
 
 
 def _handler(args: argparse.Namespace) -> int:
@@ -294,6 +324,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-trials", type=int, default=0, help="trials in a separate test pool")
     parser.add_argument(
         "--folds", type=int, default=0, help=f"K of the K-fold protocol (default {DEFAULT_FOLDS}, quick {QUICK_FOLDS})"
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the finished units an interrupted run with the same --out left in DIR/units",
+    )
+    parser.add_argument(
+        "--curve-folds",
+        type=int,
+        default=0,
+        help="folds the smaller sizes of a convergence curve run on (default: the experiment's, 3)",
     )
     parser.add_argument("--quick", action="store_true", help="tiny pools, 2 folds, few methods (structure check)")
     parser.add_argument("--out", default="experiment_output", help="output directory")

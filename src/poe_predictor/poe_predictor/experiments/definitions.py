@@ -7,7 +7,10 @@ is predicted by a model learned on the other K-1. Where they differ (2, 3, 4, 5,
 partitioned into K folds with the same seed: fold k of the test pool is predicted by a model
 learned on the training pool without its fold k (so the K models see the same amount of data as
 in the pooled case). Training sizes of a convergence curve take the first n trials of a seeded
-permutation of each fold's training indices.
+permutation of each fold's training indices. The largest size is run on all K folds; the smaller
+sizes of a curve on the first `curve_folds` folds only (their test trials are still hundreds of
+pushes at full size): a deviation from the thesis, which does not say how many folds its curves
+used, made to fit the full run into the time budget (issue 7: 2 hours on 2 cores).
 
 Trial pools are scenarios of `pushcell sim pushes` (sim_bridge/scenarios.py) at a physics preset
 ("nominal" = the simulator, "reality" = the perturbed physics standing in for the real cell of
@@ -70,6 +73,7 @@ class Experiment:
     trials: int  # trials in the training pool (and in the CV pool)
     test_trials: int = 0  # trials in a separate test pool (0 = same as trials)
     sizes: tuple[int, ...] = ()  # training sizes of a convergence curve (Fig. 5.15, 5.24)
+    curve_folds: int = 3  # folds the sizes below the largest are run on (all K for the largest)
     quick_methods: tuple[str, ...] = ("global", "poe")  # cheap ones: --quick checks structure, not accuracy
     quick_trials: int = 6
     figures: tuple[str, ...] = ()

@@ -18,7 +18,7 @@ import os
 import sys
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -72,8 +72,11 @@ def plan_units(
     num_points: int = 500,
     sizes: list[int] | None = None,
     model_dir: str = "",
+    curve_folds: int | None = None,
 ) -> tuple[list[Unit], list[int]]:
-    """Units of one experiment and the effective training sizes (see definitions module docstring)."""
+    """Units of one experiment and the effective training sizes (see definitions module docstring):
+    the largest size on every fold, smaller sizes on the first curve_folds folds (default the
+    experiment's; at least one)."""
     if experiment.test is None:
         splits = k_fold_splits(train_count, folds, seed)
     else:
@@ -88,10 +91,11 @@ def plan_units(
             eff = [max(1, n_train // 2), n_train]
     else:
         eff = [n_train]
+    curve_folds = max(1, experiment.curve_folds if curve_folds is None else curve_folds)
     units = []
     for fold, (train_idx, test_idx) in enumerate(splits):
         order = np.random.default_rng([seed, fold]).permutation(train_idx)
-        for size in eff:
+        for size in eff if fold < curve_folds else eff[-1:]:
             for method in methods:
                 units.append(
                     Unit(
@@ -113,6 +117,44 @@ def plan_units(
                     )
                 )
     return units, eff
+
+
+def unit_key(unit: Unit) -> str:
+    """What determines a unit's result (everything but where models are shared)."""
+    document = {k: v for k, v in asdict(unit).items() if k != "model_dir"}
+    document["train_dir"] = Path(unit.train_dir).name
+    document["test_dir"] = Path(unit.test_dir).name
+    return hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:32]
+
+
+class UnitStore:
+    """Finished units' results, one JSON file each (written as they arrive), so that an interrupted
+    run resumes where it stopped (`pushcell experiment --resume`). Failed units are not kept."""
+
+    def __init__(self, directory: str | Path) -> None:
+        self.directory = Path(directory)
+
+    def path(self, unit: Unit) -> Path:
+        return self.directory / f"exp{unit.experiment}-{unit.method.replace(':', '_')}-{unit_key(unit)}.json"
+
+    def load(self, unit: Unit) -> dict[str, Any] | None:
+        """The stored result of this unit, None when absent, unreadable or of another unit."""
+        try:
+            result = json.loads(self.path(unit).read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(result, dict) or result.get("unit_key") != unit_key(unit) or result.get("error"):
+            return None
+        return result
+
+    def save(self, unit: Unit, result: dict[str, Any]) -> None:
+        if result.get("error"):
+            return
+        self.directory.mkdir(parents=True, exist_ok=True)
+        path = self.path(unit)
+        temporary = path.with_suffix(f".tmp-{os.getpid()}")
+        temporary.write_text(json.dumps(result | {"unit_key": unit_key(unit)}))
+        temporary.replace(path)  # atomic: a crash leaves the old file or none
 
 
 def model_key(unit: Unit, variant: MethodVariant) -> str:
@@ -236,8 +278,9 @@ def _where() -> str:
 class Progress:
     """Plain-text progress bar (one line per finished unit, to stderr)."""
 
-    def __init__(self, total: int, label: str, stream=sys.stderr, width: int = 30) -> None:
-        self.total, self.label, self.stream, self.width = max(total, 1), label, stream, width
+    def __init__(self, total: int, label: str, stream=None, width: int = 30) -> None:
+        self.total, self.label, self.width = max(total, 1), label, width
+        self.stream = stream or sys.stderr  # looked up now: tests and callers may redirect stderr
         self.done = 0
         self.start = time.perf_counter()
 
@@ -263,33 +306,51 @@ def _describe(result: dict[str, Any]) -> str:
     return tag
 
 
-def execute(units: list[Unit], jobs: int = 1, scheduler: str | None = None, label: str = "units") -> list[dict]:
-    """Run units on joblib workers (jobs) or on the Dask scheduler at `scheduler`; results in unit order."""
+def execute(
+    units: list[Unit],
+    jobs: int = 1,
+    scheduler: str | None = None,
+    label: str = "units",
+    store: UnitStore | None = None,
+) -> list[dict]:
+    """Run units on joblib workers (jobs) or on the Dask scheduler at `scheduler`; results in unit
+    order. With a store, units it already holds are not run again and new results are saved to it
+    as they arrive."""
     progress = Progress(len(units), label)
     results: list[dict | None] = [None] * len(units)
-    if scheduler:
+    if store is not None:
+        for i, unit in enumerate(units):
+            results[i] = store.load(unit)
+            if results[i] is not None:
+                progress.update(_describe(results[i]) + " (stored)")
+    todo = [i for i, r in enumerate(results) if r is None]
+
+    def finished(i: int, res: dict) -> None:
+        results[i] = res
+        if store is not None:
+            store.save(units[i], res)
+        progress.update(_describe(res))
+
+    if not todo:
+        pass
+    elif scheduler:
         from distributed import Client, as_completed
 
         with Client(scheduler, timeout="30s") as client:
-            futures = client.map(run_unit, units, pure=False)
-            index = {f.key: i for i, f in enumerate(futures)}
+            futures = client.map(run_unit, [units[i] for i in todo], pure=False)
+            index = {f.key: i for i, f in zip(todo, futures)}
             for future in as_completed(futures):
-                res = future.result()
-                results[index[future.key]] = res
-                progress.update(_describe(res))
+                finished(index[future.key], future.result())
     elif jobs == 1:
-        for i, unit in enumerate(units):
-            results[i] = run_unit(unit)
-            progress.update(_describe(results[i]))
+        for i in todo:
+            finished(i, run_unit(units[i]))
     else:
         from joblib import Parallel, delayed
 
         # Longest first would be better balanced; keep the planned order for reproducible logs.
         parallel = Parallel(n_jobs=jobs, return_as="generator_unordered")
-        tagged = parallel(delayed(_tagged)(i, u) for i, u in enumerate(units))
-        for i, res in tagged:
-            results[i] = res
-            progress.update(_describe(res))
+        for i, res in parallel(delayed(_tagged)(i, units[i]) for i in todo):
+            finished(i, res)
     return [r for r in results if r is not None]
 
 
