@@ -171,6 +171,7 @@ class LWPR(BaseEstimator, RegressorMixin):
         self.n_outputs_ = n_out
         r = self.max_projections_
         self._K = 0
+        self._diagonals = None
         self.out_ = np.zeros(capacity, dtype=np.int64)
         self.c_ = np.zeros((capacity, n_in))
         self.M_ = np.zeros((capacity, n_in, n_in))
@@ -266,6 +267,7 @@ class LWPR(BaseEstimator, RegressorMixin):
 
     def _learn(self, X: Array, Y: Array) -> None:
         self._tables = None
+        self._diagonals = None
         Xn = X / self.norm_in_
         Yn = Y / self.norm_out_
         for x, y in zip(Xn, Yn):
@@ -275,8 +277,20 @@ class LWPR(BaseEstimator, RegressorMixin):
     def _activations(self, x: Array) -> tuple[Array, Array]:
         k = self._K
         dx = x - self.c_[:k]
-        mdx = np.einsum("kij,kj->ki", self.M_[:k], dx)
-        return np.exp(-0.5 * np.sum(mdx * mdx, axis=1)), dx
+        if self.diag_only:  # M diagonal: M dx is an elementwise product (the same numbers)
+            mdx = self._metric_diagonals()[:k] * dx
+        else:
+            mdx = np.einsum("kij,kj->ki", self.M_[:k], dx)
+        return np.exp(-0.5 * np.einsum("ki,ki->k", mdx, mdx)), dx
+
+    def _metric_diagonals(self) -> Array:
+        """The diagonals of the M_k (K, n) in one contiguous array, cached until an M changes
+        (read from the (K, n, n) array they are strided, which made the activations slow)."""
+        cache = getattr(self, "_diagonals", None)
+        if cache is None or len(cache) != self._K:
+            cache = np.ascontiguousarray(np.einsum("kii->ki", self.M_[: self._K]))
+            self._diagonals = cache
+        return cache
 
     def _add_rf(self, x: Array, y: float, output: int, w: Array) -> None:
         if self._K >= self.max_receptive_fields:
@@ -292,6 +306,7 @@ class LWPR(BaseEstimator, RegressorMixin):
         self.out_[k] = output
         self.c_[k] = x
         self.M_[k] = m
+        self._diagonals = None
         self.W_[k] = 0.0
         self.x0_[k] = x
         self.beta0_[k] = y
@@ -318,12 +333,14 @@ class LWPR(BaseEstimator, RegressorMixin):
                 arr = getattr(self, name + "_")
                 arr[k] = arr[last]
         self._K -= 1
+        self._diagonals = None
 
     def _update(self, x: Array, y: Array) -> None:
         w, _ = self._activations(x)
         # RF creation (per output): no RF of that output responds above w_gen.
-        outs = self.out_[: self._K]
-        needed = [o for o in range(self.n_outputs_) if not np.any(w[outs == o] >= self.w_gen)]
+        responding = np.zeros(self.n_outputs_, dtype=bool)
+        responding[self.out_[: self._K][w >= self.w_gen]] = True
+        needed = np.flatnonzero(~responding).tolist()
         for o in needed:
             self._add_rf(x, y[o], o, np.concatenate([w, np.zeros(self._K - len(w))]))
         if needed:
@@ -351,37 +368,49 @@ class LWPR(BaseEstimator, RegressorMixin):
         z = x - x0
         res = y - beta0
         nproj = self.nproj_[a]
-        # Gather once, update the local copies, scatter back once (fancy indexing is slow).
-        U, P, SS, SR, SZ = self.U_[a], self.P_[a], self.SS_[a], self.SR_[a], self.SZ_[a]
-        beta_all, sse, ndata = self.beta_[a], self.sse_[a], self.ndata_[a]
+        rmax = int(nproj.max())
+        # Gather once, update the local copies, scatter back once (fancy indexing is slow); only
+        # the projections in use (rmax of max_projections_).
+        U, P, SZ = self.U_[a, :rmax], self.P_[a, :rmax], self.SZ_[a, :rmax]
+        SS, SR = self.SS_[a, :rmax], self.SR_[a, :rmax]
+        beta_all, sse, ndata = self.beta_[a, :rmax], self.sse_[a, :rmax], self.ndata_[a, :rmax]
+        track = self.update_D  # leverage and per-projection residuals feed only the metric update
         leverage = np.zeros(len(a))
         s_all = np.zeros((len(a), self.max_projections_))
         res_all = np.zeros((len(a), self.max_projections_))
-        for r in range(int(nproj.max())):
-            on = r < nproj
-            wr = np.where(on, w, 0.0)
-            lr = np.where(on, lam, 1.0)
-            u = lr[:, None] * U[:, r] + wr[:, None] * z * res[:, None]
+        all_on_below = int(nproj.min())
+        for r in range(rmax):
+            if r < all_on_below:  # every field uses projection r: no masking needed
+                on, wr, lr = None, w, lam
+            else:
+                on = r < nproj
+                wr = np.where(on, w, 0.0)
+                lr = np.where(on, lam, 1.0)
+            wz = wr[:, None] * z
+            u = lr[:, None] * U[:, r] + wz * res[:, None]
             U[:, r] = u
             norm = np.sqrt(np.einsum("kd,kd->k", u, u))
             s = np.einsum("kd,kd->k", z, u) / np.maximum(norm, 1e-300)
             ss = lr * SS[:, r] + wr * s * s
             sr = lr * SR[:, r] + wr * s * res
-            sz = lr[:, None] * SZ[:, r] + wr[:, None] * z * s[:, None]
+            sz = lr[:, None] * SZ[:, r] + wz * s[:, None]
             SS[:, r], SR[:, r], SZ[:, r] = ss, sr, sz
             beta = sr / ss
             p = sz / ss[:, None]
             beta_all[:, r], P[:, r] = beta, p
-            s = np.where(on, s, 0.0)
+            if on is not None:
+                s = np.where(on, s, 0.0)
             z = z - s[:, None] * p
             res = res - s * beta
             sse[:, r] = lr * sse[:, r] + wr * res * res
             ndata[:, r] = lr * ndata[:, r] + wr
-            leverage += wr * s * s / ss
-            s_all[:, r] = s
-            res_all[:, r] = np.where(on, res, 0.0)
-        self.U_[a], self.P_[a], self.SS_[a], self.SR_[a], self.SZ_[a] = U, P, SS, SR, SZ
-        self.beta_[a], self.sse_[a], self.ndata_[a] = beta_all, sse, ndata
+            if track:
+                leverage += wr * s * s / ss
+                s_all[:, r] = s
+                res_all[:, r] = res if on is None else np.where(on, res, 0.0)
+        self.U_[a, :rmax], self.P_[a, :rmax], self.SZ_[a, :rmax] = U, P, SZ
+        self.SS_[a, :rmax], self.SR_[a, :rmax] = SS, SR
+        self.beta_[a, :rmax], self.sse_[a, :rmax], self.ndata_[a, :rmax] = beta_all, sse, ndata
         self.nseen_[a] += 1.0
         self._maybe_add_projection(a)
         if self.update_D:
@@ -451,6 +480,7 @@ class LWPR(BaseEstimator, RegressorMixin):
         floor = 0.1 * np.abs(np.diag(self.init_M_))  # D never widens beyond 100 x init_D
         new_m[:, np.arange(self.n_features_in_), np.arange(self.n_features_in_)] = np.maximum(diag, floor)
         self.M_[a] = new_m
+        self._diagonals = None
 
     # ------------------------------------------------------------------ prediction
 
@@ -574,6 +604,7 @@ class LWPR(BaseEstimator, RegressorMixin):
                 )
             target[:k] = arr
         model._K = k
+        model._diagonals = None
         model.norm_in_ = np.asarray(arrays["norm_in"], dtype=float)
         model.norm_out_ = np.asarray(arrays["norm_out"], dtype=float)
         model.init_M_ = np.asarray(arrays["init_M"], dtype=float)

@@ -142,6 +142,67 @@ class SimplifiedPhysics:
         out[:, 3, 3] = 1.0
         return out
 
+    def step_energy(self, object_pose: Array, previous_pose: Array, next_finger_pose: Array):
+        """A function com_twists (P,6) -> E(q) (P,) of Eq. 6.2, equal (up to rounding) to
+        step_terms(...)(body_motions(com_twists))["energy"] but with few array operations (the DE
+        calls it with small batches, so the cost is mostly per operation). Everything is computed
+        in B_t about the centre of mass: a body point v moves by d(v) = (R - I)(v - c) + t for the
+        motion (t, R) about c, and the friction and momentum norms do not depend on B_t's rotation."""
+        w_ = self.weights
+        b = np.asarray(object_pose, float)
+        b_rot, b_pos = b[:3, :3], b[:3, 3]
+        up = b_rot[2]  # world up in B_t
+        com = self.com
+        centroid = self.particles.mean(axis=0)
+        c_now = b_rot @ centroid + b_pos
+        c_prev = previous_pose[:3, :3] @ centroid + previous_pose[:3, 3]
+        back = b_rot.T @ (c_now - c_prev)  # previous centroid step, in B_t
+        centroid_c = centroid - com
+        v = self.particles @ b_rot.T + b_pos
+        ground_c = (self.particles[v[:, 2] <= self.contact_distance] - com).T  # V_f about c (3,G)
+        friction_weight = w_.friction / len(self.particles)
+        finger_world = rb.transform_points(next_finger_pose, self.finger_points)
+        finger_c = (finger_world - b_pos) @ b_rot - com  # (F,3) in B_t about c
+        plate_axes, plate_offsets, plate_half = self._plate_tables()
+        plate_offsets = plate_offsets - com @ plate_axes
+        corners_c = (self.vertices - com).T  # (3,V)
+        corner_base = float(up @ com + b_pos[2])
+        radii = self.finger_radii
+        eye = np.eye(3)
+
+        def energy(com_twists: Array) -> Array:
+            x = np.atleast_2d(np.asarray(com_twists, dtype=float))
+            p = len(x)
+            rot, trans = _se3_exp_batch(x)
+            rot_minus = (rot - eye).reshape(p * 3, 3)
+            d_centroid = (rot_minus @ centroid_c).reshape(p, 3) + trans  # centroid displacement in B_t
+            acc = d_centroid - back  # Eq. 6.3 / N (in B_t axes; the norm is the same)
+            total = w_.momentum * np.sqrt((acc * acc).sum(axis=1))
+            total += w_.gravity * (d_centroid @ up)  # Eq. 6.4 / N, G = (0, 0, -1)
+            if ground_c.shape[1]:
+                slide = (rot_minus @ ground_c).reshape(p, 3, -1) + trans[:, :, None]
+                total += friction_weight * np.sqrt((slide * slide).sum(axis=1)).sum(axis=1)  # Eq. 6.5 / N
+            # Eq. 6.6: finger points in B_t+1 = M^-1 (points in B_t); corners below the table.
+            local = (finger_c[None, :, :] - trans[:, None, :]) @ rot  # (P,F,3), about c
+            q = np.abs((local @ plate_axes - plate_offsets).reshape(p, -1, len(plate_half), 3)) - plate_half
+            signed = (np.sqrt((np.maximum(q, 0.0) ** 2).sum(axis=-1)) + np.minimum(q.max(axis=-1), 0.0)).min(axis=-1)
+            penetration = np.maximum(radii - signed, 0.0).sum(axis=-1)
+            corner_z = (up @ rot) @ corners_c + (trans @ up + corner_base)[:, None]
+            penetration += np.maximum(-corner_z, 0.0).sum(axis=-1)
+            return total + w_.penetration * penetration
+
+        return energy
+
+    def _plate_tables(self) -> tuple[Array, Array, Array]:
+        """(axes (3, 3L), offsets (3L,), half extents (L,3)): the plate coordinates of body points p
+        are p @ axes - offsets (ObjectShape.signed_distance for all L plates in one product)."""
+        if not hasattr(self, "_plates"):
+            plates = self.shape.plates
+            axes = np.hstack([pl.rotation for pl in plates])
+            offsets = np.concatenate([pl.center @ pl.rotation for pl in plates])
+            self._plates = (axes, offsets, np.stack([pl.half_extents for pl in plates]))
+        return self._plates
+
     def com_twists(self, body_motions: Array) -> Array:
         return rb.se3_log(self.com_frame_inv @ np.asarray(body_motions, float) @ self.com_frame)
 
@@ -217,6 +278,33 @@ class SimplifiedPhysics:
             }
 
         return terms
+
+
+# K = w^ = (w @ _HAT).reshape(3, 3) for w (3,): the skew-symmetric matrix of Appendix A.
+_HAT = np.zeros((3, 9))
+_HAT[2, 1], _HAT[1, 2], _HAT[0, 5] = -1.0, 1.0, -1.0
+_HAT[2, 3], _HAT[1, 6], _HAT[0, 7] = 1.0, -1.0, 1.0
+_EYE9 = np.eye(3).reshape(9)
+
+
+def _se3_exp_batch(x: Array) -> tuple[Array, Array]:
+    """(rotations (P,3,3), translations (P,3)) of e^(xi^) for twists (P,6) = (v, w) (Appendix A.3.2,
+    Rodrigues and the SO(3) left Jacobian), with as few array operations as possible."""
+    v, w = x[:, :3], x[:, 3:]
+    th2 = (w * w).sum(axis=1)
+    small = th2 < 1e-8
+    th = np.sqrt(np.where(small, 1.0, th2))
+    sin, cos = np.sin(th), np.cos(th)
+    a = np.where(small, 1.0 - th2 / 6.0, sin / th)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - cos) / (th * th))
+    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - sin) / (th * th * th))
+    k = w @ _HAT  # (P,9)
+    outer = (w[:, :, None] * w[:, None, :]).reshape(-1, 9)  # K^2 = w w^T - |w|^2 I
+    rot = (a[:, None] * k + b[:, None] * outer + (1.0 - b * th2)[:, None] * _EYE9).reshape(-1, 3, 3)
+    cross = (k.reshape(-1, 3, 3) @ v[:, :, None])[:, :, 0]
+    wv = (w * v).sum(axis=1)
+    trans = v + b[:, None] * cross + c[:, None] * (w * wv[:, None] - th2[:, None] * v)
+    return rot, trans
 
 
 @dataclass
@@ -315,6 +403,7 @@ class _PhysicsRollout:
         product: Any,
     ) -> StepResult:
         step_terms = physics.step_terms(b, b_prev, a1)
+        step_energy = physics.step_energy(b, b_prev, a1)
         com_to_body = rb.adjoint(physics.com_frame)  # body twist = Ad_{T_c} (twist about the COM)
 
         def expert_log_density(body_twists: Array) -> Array:
@@ -322,7 +411,7 @@ class _PhysicsRollout:
 
         def objective(x: Array) -> Array:
             # -log of the product of Eq. 6.9: E/kT - sum of the experts' log densities.
-            cost = step_terms(physics.body_motions(x))["energy"] / self.temperature
+            cost = step_energy(x) / self.temperature
             if product is not None:
                 cost = cost - expert_log_density(x @ com_to_body.T)
             return cost

@@ -57,6 +57,23 @@ def test_work_terms_on_known_motions():
     assert identity["energy"][0] == 0.0
 
 
+def test_fused_step_energy_equals_the_work_terms():
+    # The DE's objective (step_energy, fused) and the reference terms give the same E(q).
+    rng = np.random.default_rng(3)
+    for shape in (BOX, ObjectShape.standard_polyflap()):
+        physics = SimplifiedPhysics(shape, num_particles=200, seed=1)
+        b = rb.make_transform(rb.so3_exp([0.05, -0.02, 0.8]), [0.1, 0.3, 0.001])
+        b_prev = b @ rb.se3_exp([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
+        finger = rb.make_transform(np.eye(3), b[:3, 3] + [0.0, -0.04, 0.03])
+        twists = rng.normal(size=(40, 6)) * [0.01, 0.01, 0.01, 0.1, 0.1, 0.1]
+        twists[0] = 0.0
+        twists[1, 3:] = 1e-6  # the small-angle branch
+        reference = physics.step_terms(b, b_prev, finger)(physics.body_motions(twists))["energy"]
+        fused = physics.step_energy(b, b_prev, finger)(twists)
+        assert np.abs(reference).max() > 1.0  # penetrating candidates are among them
+        np.testing.assert_allclose(fused, reference, rtol=1e-12, atol=1e-12)
+
+
 def test_finger_penetration_is_measured_from_the_geometry():
     physics = SimplifiedPhysics(BOX, num_particles=50, seed=0)
     b = rb.pose_vector_to_matrix(BOX_POSE)[None]
