@@ -26,17 +26,8 @@ import numpy as np
 
 from poe_predictor.cross_validation import k_fold_splits
 from poe_predictor.experiments.definitions import METHODS, Experiment, MethodVariant
-from poe_predictor.methods import predictor_class
+from poe_predictor.methods import make_predictor
 from poe_predictor.model_io import ModelFormatError, load_model, save_model
-
-
-def make_predictor(variant: MethodVariant, seed: int) -> Any:
-    cls = predictor_class(variant.method)
-    params = dict(variant.params)
-    try:
-        return cls(seed=seed, **params)
-    except TypeError:
-        return cls(**params)
 
 
 @dataclass(frozen=True)
@@ -178,7 +169,9 @@ def fitted_predictor(unit: Unit, variant: MethodVariant, train_pool: list) -> tu
             return load_model(path, expected_method=variant.method), True
         except ModelFormatError:
             pass  # e.g. a half-written file of a crashed run: fit again
-    predictor = make_predictor(variant, unit.seed).fit([train_pool[i] for i in unit.train_idx])
+    predictor = make_predictor(variant.method, seed=unit.seed, **variant.params).fit(
+        [train_pool[i] for i in unit.train_idx]
+    )
     if path is not None:
         try:
             save_model(path, predictor)
