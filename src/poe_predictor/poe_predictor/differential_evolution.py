@@ -73,16 +73,16 @@ def differential_evolution(
         lengths = 1 + np.cumprod(rng.random((g, p, n - 1)) < crossover, axis=2).sum(axis=2)
     else:
         lengths = np.ones((g, p), int)
+    # Exponential crossover (Eq. C.6): components start, start+1, ... (mod n), length k.
+    masks = ((columns[None, None, :] - starts[:, :, None]) % n) < lengths[:, :, None]  # (g, p, n)
     for gen in range(g):
-        r = partners[gen]
-        trial = pop[r[:, 0]] + factor * (pop[r[:, 1]] - pop[r[:, 2]])
-        # Exponential crossover (Eq. C.6): components start, start+1, ... (mod n), length k.
-        mask = ((columns[None, :] - starts[gen][:, None]) % n) < lengths[gen][:, None]
-        cross = np.clip(np.where(mask, trial, pop), lower, upper)
+        chosen = pop[partners[gen]]  # (p, 3, n): x_r1, x_r2, x_r3
+        trial = chosen[:, 0] + factor * (chosen[:, 1] - chosen[:, 2])
+        cross = np.minimum(np.maximum(np.where(masks[gen], trial, pop), lower), upper)
         f_cross = np.asarray(objective(cross), float)
         evaluations += p
         better = f_cross < fit
-        pop[better] = cross[better]
-        fit[better] = f_cross[better]
+        pop = np.where(better[:, None], cross, pop)
+        fit = np.where(better, f_cross, fit)
     best = int(np.argmin(fit))
     return DEResult(pop[best].copy(), float(fit[best]), pop, fit, evaluations)

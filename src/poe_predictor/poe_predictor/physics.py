@@ -293,11 +293,18 @@ def _se3_exp_batch(x: Array) -> tuple[Array, Array]:
     v, w = x[:, :3], x[:, 3:]
     th2 = (w * w).sum(axis=1)
     small = th2 < 1e-8
-    th = np.sqrt(np.where(small, 1.0, th2))
-    sin, cos = np.sin(th), np.cos(th)
-    a = np.where(small, 1.0 - th2 / 6.0, sin / th)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - cos) / (th * th))
-    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - sin) / (th * th * th))
+    if small.any():
+        th = np.sqrt(np.where(small, 1.0, th2))
+        sin, cos = np.sin(th), np.cos(th)
+        a = np.where(small, 1.0 - th2 / 6.0, sin / th)
+        b = np.where(small, 0.5 - th2 / 24.0, (1.0 - cos) / (th * th))
+        c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - sin) / (th * th * th))
+    else:  # the same formulas without the small-angle series
+        th = np.sqrt(th2)
+        sin = np.sin(th)
+        a = sin / th
+        b = (1.0 - np.cos(th)) / (th * th)
+        c = (th - sin) / (th * th * th)
     k = w @ _HAT  # (P,9)
     outer = (w[:, :, None] * w[:, None, :]).reshape(-1, 9)  # K^2 = w w^T - |w|^2 I
     rot = (a[:, None] * k + b[:, None] * outer + (1.0 - b * th2)[:, None] * _EYE9).reshape(-1, 3, 3)

@@ -69,17 +69,19 @@ class ProductDensity:
         self.q_sum = np.einsum("kji,kjl->il", a, a)
         self.q_sum_inv = np.linalg.inv(self.q_sum)
 
-    def _table(self, xi: Array) -> Array:
-        p = len(xi)
-        q = ((xi @ self.a_flat.T).reshape(p, self.k, 6) ** 2).sum(-1)
-        return xi @ self.u_flat.T - 0.5 * q[:, self.column_term] + self.c
-
     def _segments(self, xi: Array) -> tuple[Array, Array, Array]:
-        """(table - per-term max, per-term max (P,K), per-term sum of exp (P,K))."""
-        t = self._table(np.atleast_2d(xi))
-        mx = np.maximum.reduceat(t, self.starts, axis=1)
-        e = np.exp(t - mx[:, self.column_term])
-        return e, mx, np.add.reduceat(e, self.starts, axis=1)
+        """(exp(table - per-term max) (P,N), per-term max (P,K), per-term sum of exp (P,K)).
+
+        The table is xi . u_ki + c_ki - ||A_k xi||^2 / 2; the last part is the same for all kernels
+        of term k, so it is left out of the exponentials and added to the per-term maxima only."""
+        xi = np.atleast_2d(xi)
+        p = len(xi)
+        linear = xi @ self.u_flat.T + self.c  # (P,N)
+        mx = np.maximum.reduceat(linear, self.starts, axis=1)
+        e = np.exp(linear - mx[:, self.column_term])
+        projected = xi @ self.a_flat.T
+        q = (projected * projected).reshape(p, self.k, 6).sum(-1)
+        return e, mx - 0.5 * q, np.add.reduceat(e, self.starts, axis=1)
 
     def term_log_densities(self, xi: Array) -> Array:
         """(P, K) log density of each term."""
