@@ -25,14 +25,21 @@ def test_the_real_experiments_use_tracked_reality_poses():
 def test_tracked_and_ground_truth_pools_are_cached_apart(tmp_path):
     truth, tracked = TrialPool("mixed", "reality", 7), TrialPool("mixed", "reality", 7, tracked=True)
     small = TrialPool("mixed", "reality", 7, tracked=True, camera_size=(160, 120))
-    assert trials.pool_dir_name(tracked, 20, "3") == "mixed-reality-7-20-sim3-tracked320x240"
-    for pool in (truth, tracked):
-        d = tmp_path / trials.pool_dir_name(pool, 20, "3")
+    assert trials.pool_dir_name(tracked, 20, "3", "1") == "mixed-reality-7-20-sim3-tracked320x240-tracker1"
+    with pytest.raises(ValueError, match="tracker version"):
+        trials.pool_dir_name(tracked, 20, "3")
+    for pool, meta in ((truth, {}), (tracked, {"tracking": {"tracker_version": 1}})):
+        d = tmp_path / trials.pool_dir_name(pool, 20, "3", "1")
         d.mkdir()
-        (d / "pushes.json").write_text(json.dumps({"count": 20, "sim_version": 3}))
+        (d / "pushes.json").write_text(json.dumps({"count": 20, "sim_version": 3} | meta))
     assert trials.find_cached_pool(tmp_path, truth, 10, "3").name == "mixed-reality-7-20-sim3"
-    assert trials.find_cached_pool(tmp_path, tracked, 10, "3").name == "mixed-reality-7-20-sim3-tracked320x240"
-    assert trials.find_cached_pool(tmp_path, small, 10, "3") is None
+    found = trials.find_cached_pool(tmp_path, tracked, 10, "3", "1")
+    assert found.name == "mixed-reality-7-20-sim3-tracked320x240-tracker1"
+    assert trials.find_cached_pool(tmp_path, small, 10, "3", "1") is None
+    # Another tracker's pools are not reused, nor a pool that does not record the version it names.
+    assert trials.find_cached_pool(tmp_path, tracked, 10, "3", "2") is None
+    (found / "pushes.json").write_text(json.dumps({"count": 20, "sim_version": 3}))
+    assert trials.find_cached_pool(tmp_path, tracked, 10, "3", "1") is None
 
 
 @pytest.mark.slow
@@ -41,12 +48,13 @@ def test_ensure_pool_renders_tracks_and_caches_a_tracked_pool(tmp_path):
     pool = TrialPool("mixed", "reality", 3, tracked=True, camera_size=(320, 240))
     lines: list[str] = []
     directory = trials.ensure_pool(pool, 2, cache=tmp_path, jobs=1, log=lines.append)
-    assert directory.name == trials.pool_dir_name(pool, 2, trials.simulator_version())
+    assert directory.name == trials.pool_dir_name(pool, 2, trials.simulator_version(), trials.tracker_version())
+    assert trials.tracker_version() == "1"
     assert [p.name for p in tmp_path.iterdir()] == [directory.name]  # the images are gone
     assert any(line.startswith("tracking:") for line in lines)
     meta = json.loads((directory / "pushes.json").read_text())
     assert meta["physics"] == "reality" and meta["tracking"]["camera"]["width"] == 320
-    assert meta["tracking"]["pos_err_mm_mean"] < 3.0
+    assert meta["tracking"]["pos_err_mm_mean"] < 3.0 and meta["tracking"]["tracker_version"] == 1
     loaded = load_trials(directory)
     assert len(loaded) == 2 and all(t.has_object_trajectory for t in loaded)
     for bag in find_trial_bags(directory):

@@ -7,6 +7,8 @@ import argparse
 import sys
 import time
 
+from object_tracker import TRACKER_VERSION
+
 
 def _cmd_track(args: argparse.Namespace) -> int:
     from object_tracker.trial_tracking import (
@@ -45,6 +47,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "/camera/pose, e.g. from `pushcell sim pushes --camera-size WxH`) write a trial bag to OUT_DIR whose "
         "/object/pose is the tracked pose at every finger stamp, with the ground truth on /object/true_pose "
         "and no images; OUT_DIR/pushes.json carries the tracker settings and the tracking error.",
+    )
+    p.add_argument(
+        "--version",
+        action="version",
+        version=str(TRACKER_VERSION),
+        help="print the tracker version (raised whenever tracking the same images would give other poses)",
     )
     p.add_argument("in_dir", metavar="IN_DIR", help="a directory of trial bags with images (or one bag)")
     p.add_argument("--out", required=True, help="output directory of tracked trial bags")

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from object_tracker import TRACKER_VERSION
 from object_tracker.images import ImageError, image_to_rgb
 from object_tracker.model import Camera, body_symmetries, pose_errors
 from object_tracker.tracker import EdgeTracker, TrackerSettings, TrackResult
@@ -394,6 +395,7 @@ def track_directory(
         entry["tracking"] = row
     first = read_trial_images_header(bags[0])
     meta["tracking"] = {
+        "tracker_version": TRACKER_VERSION,
         "source": os.fspath(in_dir),
         "init": init,
         "settings": asdict(settings),

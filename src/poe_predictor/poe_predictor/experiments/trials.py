@@ -7,11 +7,11 @@ serves any smaller request (its first `count` trials). The simulation version (`
 version`, recorded in each pool's pushes.json) changes whenever the simulator would write other
 trials, so pools of an older simulator are never reused: they are left alone and regenerated.
 
-A tracked pool (TrialPool.tracked) is cached as `...-sim<version>-tracked<W>x<H>/`: generated with
-the camera's images into a scratch directory, tracked from there by `pushcell track` (a
-subprocess: object_tracker's CLI) into the pool directory, the images deleted afterwards. Its
-name carries the simulation version but no tracker version: after changing the tracker, delete the
-`*-tracked*` pools to track again.
+A tracked pool (TrialPool.tracked) is cached as `...-sim<version>-tracked<W>x<H>-tracker<T>/`:
+generated with the camera's images into a scratch directory, tracked from there by `pushcell
+track` (a subprocess: object_tracker's CLI) into the pool directory, the images deleted
+afterwards. T is the tracker version (`pushcell track --version`, recorded in pushes.json's
+"tracking" section): pools tracked by another tracker are not reused either.
 """
 
 from __future__ import annotations
@@ -80,37 +80,72 @@ def simulator_version() -> str:
     return version
 
 
-def _tracked_suffix(pool: TrialPool) -> str:
-    return f"-tracked{pool.camera_size[0]}x{pool.camera_size[1]}" if pool.tracked else ""
+@functools.lru_cache(maxsize=1)
+def tracker_version() -> str:
+    """The installed vision tracker's version (`pushcell track --version`, asked once)."""
+    done = subprocess.run([*_pushcell_command(), "track", "--version"], capture_output=True, text=True)
+    version = done.stdout.strip()
+    if done.returncode != 0 or not re.fullmatch(r"\w+", version):
+        error = done.stderr.strip()[-2000:]
+        raise TrialGenerationError(f"pushcell track --version failed ({done.returncode}): {error}")
+    return version
 
 
-def pool_dir_name(pool: TrialPool, count: int, sim_version: str) -> str:
-    return f"{pool.scenario}-{pool.physics}-{pool.seed}-{count}-sim{sim_version}{_tracked_suffix(pool)}"
+def _tracked_suffix(pool: TrialPool, tracker: str | None) -> str:
+    if not pool.tracked:
+        return ""
+    if tracker is None:
+        raise ValueError(f"pool {pool.scenario}-{pool.physics}-{pool.seed}: a tracked pool needs the tracker version")
+    return f"-tracked{pool.camera_size[0]}x{pool.camera_size[1]}-tracker{tracker}"
+
+
+def pool_dir_name(pool: TrialPool, count: int, sim_version: str, tracker: str | None = None) -> str:
+    """The cache directory name; tracker: the tracker version (tracked pools only)."""
+    suffix = _tracked_suffix(pool, tracker)
+    return f"{pool.scenario}-{pool.physics}-{pool.seed}-{count}-sim{sim_version}{suffix}"
+
+
+def _pool_meta(directory: Path) -> dict:
+    try:
+        meta = json.loads((Path(directory) / "pushes.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
 
 
 def pool_sim_version(directory: Path) -> str | None:
     """The simulation version a pool's pushes.json records (None: unreadable or not recorded)."""
-    try:
-        meta = json.loads((Path(directory) / "pushes.json").read_text())
-    except (OSError, ValueError):
-        return None
-    version = meta.get("sim_version") if isinstance(meta, dict) else None
+    version = _pool_meta(directory).get("sim_version")
     return None if version is None else str(version)
 
 
-def find_cached_pool(cache: Path, pool: TrialPool, count: int, sim_version: str) -> Path | None:
+def pool_tracker_version(directory: Path) -> str | None:
+    """The tracker version a tracked pool's pushes.json records (None: not recorded)."""
+    tracking = _pool_meta(directory).get("tracking")
+    version = tracking.get("tracker_version") if isinstance(tracking, dict) else None
+    return None if version is None else str(version)
+
+
+def find_cached_pool(
+    cache: Path, pool: TrialPool, count: int, sim_version: str, tracker: str | None = None
+) -> Path | None:
     """The smallest complete cached pool of this scenario/physics/seed with >= count trials made
-    by simulation version sim_version (named so and recorded so in its pushes.json)."""
+    by simulation version sim_version (and, if tracked, by tracker version `tracker`), named so and
+    recorded so in its pushes.json."""
     if not cache.is_dir():
         return None
     prefix = rf"{re.escape(pool.scenario)}-{re.escape(pool.physics)}-{pool.seed}"
-    pattern = re.compile(rf"^{prefix}-(\d+)-sim{re.escape(str(sim_version))}{re.escape(_tracked_suffix(pool))}$")
+    suffix = re.escape(_tracked_suffix(pool, tracker))
+    pattern = re.compile(rf"^{prefix}-(\d+)-sim{re.escape(str(sim_version))}{suffix}$")
     best: tuple[int, Path] | None = None
     for entry in cache.iterdir():
         m = pattern.match(entry.name)
-        if m and int(m.group(1)) >= count and pool_sim_version(entry) == str(sim_version):
-            if best is None or int(m.group(1)) < best[0]:
-                best = (int(m.group(1)), entry)
+        if not m or int(m.group(1)) < count or pool_sim_version(entry) != str(sim_version):
+            continue
+        if pool.tracked and pool_tracker_version(entry) != str(tracker):
+            continue
+        if best is None or int(m.group(1)) < best[0]:
+            best = (int(m.group(1)), entry)
     return best[1] if best else None
 
 
@@ -119,11 +154,12 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
     generating it if needed."""
     cache = Path(cache) if cache else default_cache_dir()
     version = simulator_version()
-    found = find_cached_pool(cache, pool, count, version)
+    tracker = tracker_version() if pool.tracked else None
+    found = find_cached_pool(cache, pool, count, version, tracker)
     if found is not None:
         return found
     cache.mkdir(parents=True, exist_ok=True)
-    final = cache / pool_dir_name(pool, count, version)
+    final = cache / pool_dir_name(pool, count, version, tracker)
     partial = cache / (final.name + f".partial-{os.getpid()}")
     if partial.exists():
         shutil.rmtree(partial)
@@ -160,6 +196,12 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
         raise TrialGenerationError(f"pushcell sim pushes failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
     if pool.tracked:
         _track_pool(generated, partial, jobs, log)
+    if pool.tracked and pool_tracker_version(partial) != tracker:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise TrialGenerationError(
+            f"pushcell track recorded tracker version {pool_tracker_version(partial)!r}, "
+            f"`pushcell track --version` said {tracker!r}"
+        )
     written = pool_sim_version(partial)
     if written != version:
         shutil.rmtree(partial, ignore_errors=True)
