@@ -536,17 +536,24 @@ class LWPR(BaseEstimator, RegressorMixin):
             mdx = np.einsum("kij,nkj->nki", self.M_[:k], dx)
         logw = -0.5 * np.sum(mdx * mdx, axis=2)  # (n, K)
         w = np.exp(logw)
-        z = X[:, None, :] - self.x0_[None, :k]
-        yk = np.broadcast_to(self.beta0_[:k], w.shape).copy()
-        unit, on = tables["unit"], tables["on"]
-        for r in range(tables["rmax"]):
+        # Only the RFs active for some query contribute; the local models of the others are skipped.
+        cols = np.flatnonzero((w > self.w_cutoff).any(axis=0))
+        z = X[:, None, :] - self.x0_[cols][None]
+        yk = np.broadcast_to(self.beta0_[cols], (len(X), len(cols))).copy()
+        rmax = tables["rmax"]
+        unit, on = tables["unit"][cols, :rmax], tables["on"][cols, :rmax]
+        beta, proj = self.beta_[cols, :rmax], self.P_[cols, :rmax]
+        for r in range(rmax):
             s = np.einsum("nkd,kd->nk", z, unit[:, r]) * on[:, r]
-            yk += s * self.beta_[:k, r]
-            z = z - s[:, :, None] * self.P_[None, :k, r]
+            yk += s * beta[:, r]
+            z = z - s[:, :, None] * proj[None, :, r]
         onehot = tables["onehot"]
-        used = np.where(w > self.w_cutoff, w, 0.0)
-        num = (used * yk) @ onehot
-        den = used @ onehot
+        w_cols = w[:, cols]
+        used = np.where(w_cols > self.w_cutoff, w_cols, 0.0)
+        num = (used * yk) @ onehot[cols]
+        den = used @ onehot[cols]
+        if np.all(den > 0.0):
+            return num / den
         # Fallback where no RF of an output is active: offsets of the nearest RFs.
         masked = np.where(onehot.T[None, :, :] > 0, logw[:, None, :], -np.inf)  # (n, out, K)
         top = masked.max(axis=2, keepdims=True)
