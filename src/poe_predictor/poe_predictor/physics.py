@@ -165,6 +165,8 @@ class SimplifiedPhysics:
         finger_c = (finger_world - b_pos) @ b_rot - com  # (F,3) in B_t about c
         plate_axes, plate_offsets, plate_half = self._plate_tables()
         plate_offsets = plate_offsets - com @ plate_axes
+        n_plates = len(plate_half)
+        plate_half = plate_half[:, :, None]
         corners_c = (self.vertices - com).T  # (3,V)
         corner_base = float(up @ com + b_pos[2])
         radii = self.finger_radii
@@ -181,11 +183,15 @@ class SimplifiedPhysics:
             total += w_.gravity * (d_centroid @ up)  # Eq. 6.4 / N, G = (0, 0, -1)
             if ground_c.shape[1]:
                 slide = (rot_minus @ ground_c).reshape(p, 3, -1) + trans[:, :, None]
-                total += friction_weight * np.sqrt((slide * slide).sum(axis=1)).sum(axis=1)  # Eq. 6.5 / N
+                total += friction_weight * np.sqrt(np.einsum("pkg,pkg->pg", slide, slide)).sum(axis=1)  # Eq. 6.5 / N
             # Eq. 6.6: finger points in B_t+1 = M^-1 (points in B_t); corners below the table.
-            local = (finger_c[None, :, :] - trans[:, None, :]) @ rot  # (P,F,3), about c
-            q = np.abs((local @ plate_axes - plate_offsets).reshape(p, -1, len(plate_half), 3)) - plate_half
-            signed = (np.sqrt((np.maximum(q, 0.0) ** 2).sum(axis=-1)) + np.minimum(q.max(axis=-1), 0.0)).min(axis=-1)
+            local = ((finger_c[None, :, :] - trans[:, None, :]) @ rot).reshape(-1, 3)  # (P F, 3), about c
+            # ObjectShape.signed_distance, coordinate-major: q (L, 3, P F) over the L plates.
+            q = np.abs((plate_axes.T @ local.T - plate_offsets[:, None]).reshape(n_plates, 3, -1)) - plate_half
+            out = np.maximum(q, 0.0)
+            outside = np.sqrt(out[:, 0] * out[:, 0] + out[:, 1] * out[:, 1] + out[:, 2] * out[:, 2])
+            inside = np.minimum(np.maximum(np.maximum(q[:, 0], q[:, 1]), q[:, 2]), 0.0)
+            signed = (outside + inside).min(axis=0).reshape(p, -1)
             penetration = np.maximum(radii - signed, 0.0).sum(axis=-1)
             corner_z = (up @ rot) @ corners_c + (trans @ up + corner_base)[:, None]
             penetration += np.maximum(-corner_z, 0.0).sum(axis=-1)
