@@ -361,19 +361,23 @@ class LWPR(BaseEstimator, RegressorMixin):
     def _update_rfs(self, a: Array, w: Array, x: Array, y: Array) -> None:
         """Incremental weighted PLS update of receptive fields a (paper Table 1), vectorised."""
         lam = self.lam_[a]
-        w_new = lam * self.W_[a] + w
-        x0 = (lam[:, None] * self.W_[a][:, None] * self.x0_[a] + w[:, None] * x) / w_new[:, None]
-        beta0 = (lam * self.W_[a] * self.beta0_[a] + w * y) / w_new
+        big_w = self.W_[a]
+        w_new = lam * big_w + w
+        x0 = (lam[:, None] * big_w[:, None] * self.x0_[a] + w[:, None] * x) / w_new[:, None]
+        beta0 = (lam * big_w * self.beta0_[a] + w * y) / w_new
         self.W_[a], self.x0_[a], self.beta0_[a] = w_new, x0, beta0
         z = x - x0
         res = y - beta0
         nproj = self.nproj_[a]
         rmax = int(nproj.max())
         # Gather once, update the local copies, scatter back once (fancy indexing is slow); only
-        # the projections in use (rmax of max_projections_).
-        U, P, SZ = self.U_[a, :rmax], self.P_[a, :rmax], self.SZ_[a, :rmax]
+        # the projections in use (rmax of max_projections_). P and beta are recomputed for every
+        # r < rmax (unused projections keep SZ = SR = 0, so 0), hence not gathered.
+        U, SZ = self.U_[a, :rmax], self.SZ_[a, :rmax]
         SS, SR = self.SS_[a, :rmax], self.SR_[a, :rmax]
-        beta_all, sse, ndata = self.beta_[a, :rmax], self.sse_[a, :rmax], self.ndata_[a, :rmax]
+        sse, ndata = self.sse_[a, :rmax], self.ndata_[a, :rmax]
+        P = np.empty_like(U)
+        beta_all = np.empty_like(SS)
         track = self.update_D  # leverage and per-projection residuals feed only the metric update
         leverage = np.zeros(len(a))
         s_all = np.zeros((len(a), self.max_projections_))
@@ -412,22 +416,23 @@ class LWPR(BaseEstimator, RegressorMixin):
         self.SS_[a, :rmax], self.SR_[a, :rmax] = SS, SR
         self.beta_[a, :rmax], self.sse_[a, :rmax], self.ndata_[a, :rmax] = beta_all, sse, ndata
         self.nseen_[a] += 1.0
-        self._maybe_add_projection(a)
+        self._maybe_add_projection(a, nproj, sse, ndata)
         if self.update_D:
             self._update_metric(a, w, x, res, leverage, s_all, res_all)
         self.lam_[a] = self.tau_lambda * lam + (1.0 - self.tau_lambda) * self.final_lambda
 
-    def _maybe_add_projection(self, a: Array) -> None:
-        nproj = self.nproj_[a]
+    def _maybe_add_projection(self, a: Array, nproj: Array, sse: Array, ndata: Array) -> None:
+        """Add a projection where the last one's weighted MSE fell below add_threshold times the
+        one before it; nproj, sse, ndata (A, >= max nproj) are the fields' current values."""
         can = (nproj >= 2) & (nproj < self.max_projections_)
         if not np.any(can):
             return
         idx = np.arange(len(a))
         last = np.clip(nproj - 1, 0, self.max_projections_ - 1)
         prev = np.clip(nproj - 2, 0, self.max_projections_ - 1)
-        n_last = self.ndata_[a, last][idx]
-        mse_last = self.sse_[a, last][idx] / np.maximum(n_last, 1e-300)
-        mse_prev = self.sse_[a, prev][idx] / np.maximum(self.ndata_[a, prev][idx], 1e-300)
+        n_last = ndata[idx, last]
+        mse_last = sse[idx, last] / np.maximum(n_last, 1e-300)
+        mse_prev = sse[idx, prev] / np.maximum(ndata[idx, prev], 1e-300)
         add = can & (n_last > self.min_data_add) & (mse_last < self.add_threshold * mse_prev)
         if np.any(add):
             rows = a[add]
