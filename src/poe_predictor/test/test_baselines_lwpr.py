@@ -121,3 +121,29 @@ def test_bad_input_is_rejected():
     model = LWPR(init_D=1.0).fit(np.random.default_rng(0).normal(size=(20, 2)), np.zeros(20))
     with pytest.raises(ValueError, match="shape"):
         model.predict(np.zeros((1, 3)))
+
+
+def test_prediction_uses_the_active_fields_and_falls_back_far_from_them(data_2d):
+    x, y, xt, _ = data_2d
+    model = LWPR(init_D=50.0, update_D=False, norm_in=1.0, norm_out=1.0, seed=0).fit(x[:400], y[:400])
+    far = np.array([[30.0, -30.0]])
+    queries = np.vstack([xt[:50], far])
+    # One batch (active fields of all rows together) equals row by row.
+    rows = np.array([model.predict(q[None])[0] for q in queries])
+    np.testing.assert_allclose(model.predict(queries), rows, rtol=1e-12, atol=1e-12)
+    # The reference: the activation-weighted mean of all fields' local models (no selection).
+    k = model._K
+    xn = xt[:50] / model.norm_in_
+    w = np.exp(-0.5 * (((xn[:, None, :] - model.c_[None, :k]) * np.einsum("kii->ki", model.M_[:k])) ** 2).sum(-1))
+    z = xn[:, None, :] - model.x0_[None, :k]
+    yk = np.broadcast_to(model.beta0_[:k], w.shape).copy()
+    for r in range(int(model.nproj_[:k].max())):
+        unit = model.U_[:k, r] / np.maximum(np.linalg.norm(model.U_[:k, r], axis=1), 1e-300)[:, None]
+        s = np.einsum("nkd,kd->nk", z, unit) * (r < model.nproj_[:k])
+        yk += s * model.beta_[:k, r]
+        z = z - s[:, :, None] * model.P_[None, :k, r]
+    used = np.where(w > model.w_cutoff, w, 0.0)
+    np.testing.assert_allclose(rows[:50], (used * yk).sum(1) / used.sum(1), rtol=1e-9, atol=1e-12)
+    # Far from every field: the offset of the nearest field, not an extrapolated linear model.
+    nearest = np.argmin((((far - model.c_[:k]) * np.einsum("kii->ki", model.M_[:k])) ** 2).sum(-1))
+    assert rows[-1] == pytest.approx(model.beta0_[nearest] * model.norm_out_[0])
