@@ -61,6 +61,7 @@ from pushcell_common.trial_bag import Trial
 Array = np.ndarray
 
 ROD_SAMPLES = 4  # points on the finger rod (besides the sphere) checked for penetration
+REST_MARGIN = 0.005  # m, least finger-object distance of a skipped approach step (_at_rest_step)
 GROUND_TOLERANCE = 1e-4  # m, summed corner depth below which a resting object counts as standing on the table
 
 
@@ -405,6 +406,11 @@ class _PhysicsRollout:
     def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
         return None
 
+    def _rest_is_apart(self) -> bool:
+        """True when an at-rest step (finger farther than REST_MARGIN) cannot be a touch (Sec. 5.2.1),
+        so its product of experts is not needed."""
+        return True
+
     def _solve_step(
         self,
         physics: SimplifiedPhysics,
@@ -485,7 +491,7 @@ class _PhysicsRollout:
         table without penetrating it, and the finger stays farther than a margin from it."""
         if not np.allclose(b, b_prev, atol=1e-12) or physics.ground_depth(b[None])[0] > GROUND_TOLERANCE:
             return False
-        margin = 2.0 * float(np.linalg.norm(a1[:3, 3] - a[:3, 3])) + 0.005
+        margin = 2.0 * float(np.linalg.norm(a1[:3, 3] - a[:3, 3])) + REST_MARGIN
         return float(rep.finger_surface_distance(physics.shape, a1[:3, 3], b)) > margin
 
     def predict(
@@ -515,8 +521,10 @@ class _PhysicsRollout:
         self.optimised_steps_ = 0
         for t in range(len(a) - 1):
             b_prev = b[t - 1] if t > 0 else b[t]
-            product = self._step_product(shape, b[t], a[t], a[t + 1])
-            if product is False or self._at_rest_step(physics, b[t], b_prev, a[t], a[t + 1]):
+            at_rest = self._at_rest_step(physics, b[t], b_prev, a[t], a[t + 1])
+            # A skipped step needs no product, unless it is where the finger may start touching.
+            product = None if at_rest and self._rest_is_apart() else self._step_product(shape, b[t], a[t], a[t + 1])
+            if product is False or at_rest:
                 b[t + 1] = b[t]  # q = identity, E = 0
                 continue
             step = self._solve_step(physics, b[t], b_prev, a[t], a[t + 1], rng, product)
@@ -692,6 +700,9 @@ class PhysicsPoEPredictor(_PhysicsRollout):
     def predict(self, *args: Any, **kwargs: Any) -> Prediction:
         self._in_contact = False
         return super().predict(*args, **kwargs)
+
+    def _rest_is_apart(self) -> bool:
+        return self.touch_tolerance < REST_MARGIN
 
     def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
         """The experts' product for the step (neighbours found once), or False in the approach phase."""

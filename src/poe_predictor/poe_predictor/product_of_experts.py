@@ -54,6 +54,7 @@ class ProductDensity:
         k = len(terms)
         a = np.stack([t.motion_map / t.conditional.bandwidths[:, None] for t in terms])  # (K,6,6)
         sizes = np.array([len(t.conditional.weights) for t in terms])
+        self.sizes = sizes
         self.starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         self.column_term = np.repeat(np.arange(k), sizes)
         u, c = [], []
@@ -66,6 +67,9 @@ class ProductDensity:
         self.a_flat = a.reshape(k * 6, 6)
         self.u_flat = np.concatenate(u)  # (N, 6)
         self.c = np.concatenate(c)  # (N,)
+        # [xi, 1] @ linear_table = xi . u_ki + c_ki, and [A_1 xi, ..., A_K xi] = xi @ a_flat_t.
+        self.linear_table = np.vstack([self.u_flat.T, self.c[None]])  # (7, N)
+        self.a_flat_t = np.ascontiguousarray(self.a_flat.T)
         self.q_sum = np.einsum("kji,kjl->il", a, a)
         self.q_sum_inv = np.linalg.inv(self.q_sum)
 
@@ -76,10 +80,11 @@ class ProductDensity:
         of term k, so it is left out of the exponentials and added to the per-term maxima only."""
         xi = np.atleast_2d(xi)
         p = len(xi)
-        linear = xi @ self.u_flat.T + self.c  # (P,N)
+        linear = np.hstack([xi, np.ones((p, 1))]) @ self.linear_table  # (P,N)
         mx = np.maximum.reduceat(linear, self.starts, axis=1)
-        e = np.exp(linear - mx[:, self.column_term])
-        projected = xi @ self.a_flat.T
+        linear -= np.repeat(mx, self.sizes, axis=1)
+        e = np.exp(linear, out=linear)
+        projected = xi @ self.a_flat_t
         q = (projected * projected).reshape(p, self.k, 6).sum(-1)
         return e, mx - 0.5 * q, np.add.reduceat(e, self.starts, axis=1)
 
@@ -98,7 +103,7 @@ class ProductDensity:
         x = np.atleast_2d(np.asarray(xi, float)).copy()
         for _ in range(steps):
             e, _, total = self._segments(x)
-            r = e / total[:, self.column_term]
+            r = e / np.repeat(total, self.sizes, axis=1)
             x = (r @ self.u_flat) @ self.q_sum_inv.T
         return x
 
