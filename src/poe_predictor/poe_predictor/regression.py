@@ -23,6 +23,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 from sklearn.neighbors import KNeighborsRegressor
 
 from poe_predictor import representation as rep
@@ -275,9 +276,11 @@ class KNNPredictor(_RegressionPredictor):
         self.x_train_ = np.asarray(x, dtype=float)
         self.y_train_ = np.asarray(y, dtype=float)
         k = int(min(self.n_neighbors, len(x)))
+        scaled = self.x_train_ / _input_scales()
         self.model_ = KNeighborsRegressor(n_neighbors=k, weights=self.weights, algorithm="kd_tree").fit(
-            self.x_train_ / _input_scales(), self.y_train_
+            scaled, self.y_train_
         )
+        self.tree_ = cKDTree(scaled)  # the same neighbours, queried without scikit-learn's per-call checks
 
     def fit(self, trials: list[Trial]) -> KNNPredictor:
         x, y, kinds = training_pairs(list(trials))
@@ -286,7 +289,16 @@ class KNNPredictor(_RegressionPredictor):
         return self
 
     def _regressor_predict(self, x: Array) -> Array:
-        return self.model_.predict((x / _input_scales())[None])[0]
+        """KNeighborsRegressor.predict for one query, on the k-d tree directly (its weighting:
+        uniform, or 1/distance with exact matches alone if any)."""
+        dist, idx = self.tree_.query(x / _input_scales(), k=[*range(1, self.model_.n_neighbors + 1)])
+        if self.weights == "uniform":
+            return self.y_train_[idx].mean(axis=0)
+        if self.weights != "distance":
+            return self.model_.predict((x / _input_scales())[None])[0]
+        exact = dist == 0.0
+        w = exact.astype(float) if exact.any() else 1.0 / dist
+        return (self.y_train_[idx] * w[:, None]).sum(axis=0) / w.sum()
 
     def get_state(self) -> tuple[dict[str, Array], dict[str, Any]]:
         self._check_fitted()

@@ -15,7 +15,7 @@ from test_baselines_data import BOX, box_pushes, static_errors  # noqa: E402
 from poe_predictor import representation as rep
 from poe_predictor.metrics import evaluate_predictor
 from poe_predictor.prediction import PredictionInputError
-from poe_predictor.regression import KNNPredictor, LWPRPredictor, regression_inputs, training_pairs
+from poe_predictor.regression import KNNPredictor, LWPRPredictor, _input_scales, regression_inputs, training_pairs
 
 E_AV_BOUND = 0.15  # held-out normalised average error (measured about 0.04 for both)
 
@@ -146,3 +146,15 @@ def _as_polyflap(trial):
         trial.object_poses,
         "polyflap",
     )
+
+
+@pytest.mark.parametrize("weights", ["distance", "uniform"])
+def test_knn_step_prediction_equals_scikit_learn(pushes, weights):
+    train, _ = pushes
+    predictor = KNNPredictor(weights=weights).fit(train)
+    x, _, _ = training_pairs(train)
+    rng = np.random.default_rng(0)
+    queries = np.vstack([x[:3], x[3:40] + rng.normal(0.0, 0.002, (37, 18))])  # exact matches and others
+    reference = predictor.model_.predict(queries / _input_scales())
+    fast = np.array([predictor._regressor_predict(q) for q in queries])
+    np.testing.assert_allclose(fast, reference, rtol=1e-12, atol=1e-15)
