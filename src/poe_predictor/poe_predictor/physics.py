@@ -421,7 +421,6 @@ class _PhysicsRollout:
         rng: np.random.Generator,
         product: Any,
     ) -> StepResult:
-        step_terms = physics.step_terms(b, b_prev, a1)
         step_energy = physics.step_energy(b, b_prev, a1)
         com_to_body = rb.adjoint(physics.com_frame)  # body twist = Ad_{T_c} (twist about the COM)
 
@@ -482,7 +481,7 @@ class _PhysicsRollout:
         if objective(np.zeros((1, 6)))[0] <= result.fun:  # keep the object still unless moving is better
             best_x = np.zeros(6)
         best = physics.body_motions(best_x[None])
-        energy = float(step_terms(best)["energy"][0])
+        energy = float(step_energy(best_x[None])[0])
         expert_ld = float(expert_log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
         return StepResult(best[0], energy, expert_ld, True)
 
