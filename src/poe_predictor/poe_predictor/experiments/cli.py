@@ -149,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
     notes: dict[int, list[str]] = {}
     methods_run: dict[int, list[str]] = {}
     timings: dict[int, float] = {}
+    outputs_final = False  # the outputs on disk say "complete"
     for exp_id in ids:
         exp = EXPERIMENTS[exp_id]
         start = time.perf_counter()
@@ -217,10 +218,13 @@ def run(args: argparse.Namespace) -> int:
         pending = ids[ids.index(exp_id) + 1 :]
         elapsed = time.perf_counter() - wall_start
         write_outputs(out, args, commit, jobs, elapsed, settings, notes, methods_run, all_results, pending)
+        outputs_final = not pending
         log(f"experiment {exp_id}: done, outputs so far in {out} ({len(pending)} experiment(s) to go)")
     shutil.rmtree(model_dir, ignore_errors=True)
     shutil.rmtree(store.directory, ignore_errors=True)
-    write_outputs(out, args, commit, jobs, time.perf_counter() - wall_start, settings, notes, methods_run, all_results)
+    if not outputs_final:  # the last experiments were skipped (or none ran): say the run is complete
+        elapsed = time.perf_counter() - wall_start
+        write_outputs(out, args, commit, jobs, elapsed, settings, notes, methods_run, all_results)
     failed = sum(1 for r in all_results if r["error"])
     print((out / "table.md").read_text())
     print(

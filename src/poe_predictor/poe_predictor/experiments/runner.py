@@ -110,12 +110,16 @@ def plan_units(
     return units, eff
 
 
+def _digest(document: dict) -> str:
+    return hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:32]
+
+
 def unit_key(unit: Unit) -> str:
     """What determines a unit's result (everything but where models are shared)."""
     document = {k: v for k, v in asdict(unit).items() if k != "model_dir"}
     document["train_dir"] = Path(unit.train_dir).name
     document["test_dir"] = Path(unit.test_dir).name
-    return hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:32]
+    return _digest(document)
 
 
 class UnitStore:
@@ -158,7 +162,7 @@ def model_key(unit: Unit, variant: MethodVariant) -> str:
         "train_count": unit.train_count,
         "train_idx": list(unit.train_idx),
     }
-    return hashlib.sha256(json.dumps(document, sort_keys=True).encode()).hexdigest()[:32]
+    return _digest(document)
 
 
 def fitted_predictor(unit: Unit, variant: MethodVariant, train_pool: list) -> tuple[Any, bool]:
@@ -325,8 +329,8 @@ def execute(
         progress.update(_describe(res))
 
     if not todo:
-        pass
-    elif scheduler:
+        return [r for r in results if r is not None]
+    if scheduler:
         from distributed import Client, as_completed
 
         with Client(scheduler, timeout="30s") as client:
