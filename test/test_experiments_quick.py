@@ -8,6 +8,7 @@ import csv
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -82,12 +83,35 @@ def test_an_interrupted_run_resumes_from_its_stored_units(tmp_path, capsys):
     for unit in units[:3]:
         store.save(unit, runner.run_unit(unit))
     store.path(units[0]).write_text('{"experiment": 1, "per_')
+    (out / "units" / "walls.json").write_text('{"1": 1000.0}')  # the interrupted invocation's time
     capsys.readouterr()
     assert cli.main([*ARGS, "--out", str(out), "--jobs", "1", "--resume"]) == 0
     log = capsys.readouterr().err
     assert log.count("(stored)") == 2  # the two intact units were not run again, the broken one was
     assert (out / "table.csv").read_text() == first  # and the table is the same as the uninterrupted run's
-    assert json.loads((out / "results.json").read_text())["complete"] is True
+    resumed = json.loads((out / "results.json").read_text())
+    assert resumed["complete"] is True
+    # The experiment's wall adds this invocation's time to the interrupted one's.
+    this = resumed["experiments"]["1"]["wall_s_this_invocation"]
+    assert 0.0 < this < 1000.0 and resumed["experiments"]["1"]["wall_s"] == pytest.approx(1000.0 + this, abs=1.0)
+
+
+def test_the_unit_store_sums_an_experiments_wall_over_invocations(tmp_path):
+    store = runner.UnitStore(tmp_path / "units")
+    assert store.walls() == {}
+    store.begin(3)
+    first = store.finish()
+    assert first >= 0.0 and store.walls() == {3: first}
+    store = runner.UnitStore(tmp_path / "units")  # a later invocation
+    store.begin(3)
+    time.sleep(0.05)
+    second = store.finish()
+    assert second >= first + 0.05 and store.walls() == {3: second}
+    store.begin(4)
+    store.finish()
+    assert set(store.walls()) == {3, 4}
+    (tmp_path / "units" / "walls.json").write_text("{not json")
+    assert store.walls() == {}  # an unreadable record counts as none
 
 
 @pytest.mark.slow

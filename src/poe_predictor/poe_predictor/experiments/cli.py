@@ -153,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
     for exp_id in ids:
         exp = EXPERIMENTS[exp_id]
         start = time.perf_counter()
+        store.begin(exp_id)  # the clock includes making the pools, as wall_s always did
         s = _settings(exp_id, args)
         # sim_nominal needs the nominal trial of the same index for every test trial.
         train_count = s["train_trials"]
@@ -195,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
             )
         results = runner.execute(units, jobs=jobs, scheduler=args.scheduler, label=f"exp {exp_id}", store=store)
         all_results += results
-        timings[exp_id] = time.perf_counter() - start
+        timings[exp_id] = store.finish()  # summed over resumed invocations
+        this_invocation = time.perf_counter() - start
         settings[exp_id] = {
             **s,
             "sizes": sizes,
@@ -205,6 +207,7 @@ def run(args: argparse.Namespace) -> int:
             "test": asdict(exp.test) if exp.test else None,
             "protocol": "K-fold CV in one pool" if exp.test is None else "K folds of separate training and test pools",
             "wall_s": timings[exp_id],
+            "wall_s_this_invocation": this_invocation,
         }
         methods_run[exp_id] = s["methods"]
         if exp.notes:
@@ -271,8 +274,8 @@ def write_outputs(
         "jobs": jobs,
         "scheduler": args.scheduler,
         "quick": bool(args.quick),
-        "resumed": bool(args.resume),  # wall_s then counts this process only
-        "wall_s": wall,
+        "resumed": bool(args.resume),
+        "wall_s": wall,  # this invocation; experiments' wall_s are summed over resumed invocations
         "complete": not pending,
         "pending_experiments": list(pending or []),
         "experiments": settings,

@@ -124,10 +124,49 @@ def unit_key(unit: Unit) -> str:
 
 class UnitStore:
     """Finished units' results, one JSON file each (written as they arrive), so that an interrupted
-    run resumes where it stopped (`pushcell experiment --resume`). Failed units are not kept."""
+    run resumes where it stopped (`pushcell experiment --resume`). Failed units are not kept.
+
+    The store also keeps each experiment's wall time summed over the invocations that worked on it
+    (walls.json): begin(experiment) starts this invocation's clock, every saved unit and finish()
+    record earlier + elapsed, so a run resumed after a crash still reports the time its experiments
+    took (an invocation's time after its last stored unit is lost with it).
+    """
 
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
+        self._clock: tuple[int, float, float] | None = None  # (experiment, earlier wall, start)
+
+    def walls(self) -> dict[int, float]:
+        """Accumulated wall seconds per experiment ({} when none recorded or the file is unreadable)."""
+        try:
+            data = json.loads((self.directory / "walls.json").read_text())
+            return {int(k): float(v) for k, v in data.items()}
+        except (OSError, ValueError, TypeError, AttributeError):
+            return {}
+
+    def begin(self, experiment: int) -> None:
+        self._clock = (experiment, self.walls().get(experiment, 0.0), time.perf_counter())
+
+    def finish(self) -> float:
+        """Record and return the running experiment's accumulated wall (s)."""
+        wall = self._record()
+        self._clock = None
+        return wall
+
+    def _record(self) -> float:
+        if self._clock is None:
+            return 0.0
+        experiment, earlier, start = self._clock
+        wall = earlier + time.perf_counter() - start
+        walls = self.walls() | {experiment: wall}
+        self._write(self.directory / "walls.json", json.dumps({str(k): v for k, v in sorted(walls.items())}))
+        return wall
+
+    def _write(self, path: Path, text: str) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        temporary = path.with_suffix(f".tmp-{os.getpid()}")
+        temporary.write_text(text)
+        temporary.replace(path)  # atomic: a crash leaves the old file or none
 
     def path(self, unit: Unit) -> Path:
         return self.directory / f"exp{unit.experiment}-{unit.method.replace(':', '_')}-{unit_key(unit)}.json"
@@ -145,11 +184,8 @@ class UnitStore:
     def save(self, unit: Unit, result: dict[str, Any]) -> None:
         if result.get("error"):
             return
-        self.directory.mkdir(parents=True, exist_ok=True)
-        path = self.path(unit)
-        temporary = path.with_suffix(f".tmp-{os.getpid()}")
-        temporary.write_text(json.dumps(result | {"unit_key": unit_key(unit)}))
-        temporary.replace(path)  # atomic: a crash leaves the old file or none
+        self._write(self.path(unit), json.dumps(result | {"unit_key": unit_key(unit)}))
+        self._record()
 
 
 def model_key(unit: Unit, variant: MethodVariant) -> str:
