@@ -2,7 +2,8 @@
 "Incremental online learning in high dimensions", Neural Computation 17 (2005).
 
 The thesis's regression baseline (Sec. 5.4.1.5) used the LWPR library of Klanke et al. (2008),
-which is not on PyPI; this is an independent numpy implementation of the paper's algorithm:
+which is not on PyPI; this is an independent implementation of the paper's algorithm (the
+per-sample loop compiled by numba over plain arrays):
 
 - Receptive fields (RFs) k with centre c_k and distance metric D_k = M_k^T M_k (M upper
   triangular, or diagonal with diag_only=True); Gaussian activation
@@ -10,8 +11,12 @@ which is not on PyPI; this is an independent numpy implementation of the paper's
 - A new RF is created at x (centre c = x, metric init_D) when no RF of an output dimension is
   activated above w_gen; an RF is pruned when a sample activates two RFs above w_prune (the
   one with the larger |D|_F goes). Every output dimension has its own RFs (as in the paper
-  and the library); all RFs of all outputs live in one set of arrays so that a sample updates
-  all of them in one vectorised pass.
+  and the library); all RFs of all outputs live in one set of arrays. A field whose
+  activation is surely below every threshold (w_gen, w_prune, w_cutoff) is given up part-way
+  through the sum (x - c)^T D (x - c) (the same model: such a w takes part in no decision; where
+  an exact value is needed, the closest field's metric or the fallback below, it is recomputed),
+  and a field with the centre and metric of the one before it (with a fixed metric, the fields
+  of all outputs that one sample creates) takes that one's activation.
 - Each RF holds a locally linear model y = beta_0 + sum_r beta_r s_r spanned by R univariate
   regressions along projection directions u_r found by incremental weighted partial least
   squares with forgetting factor lambda (the paper's Table 1): weighted means x0, beta0;
@@ -43,14 +48,17 @@ which is not on PyPI; this is an independent numpy implementation of the paper's
 
 Inputs and outputs are divided by norm_in / norm_out before anything else (init_D is in those
 normalised units, as in the library). Everything is plain numpy arrays (get_state/from_state
-for npz files). Randomness: only the presentation order in fit (seeded).
+for npz files); the per-sample update and the prediction are numba kernels over them (compiled
+once, cached beside this file). Randomness: only the presentation order in fit (seeded).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 from sklearn.base import BaseEstimator, RegressorMixin
 
 Array = np.ndarray
@@ -77,6 +85,635 @@ _STATE_FIELDS = (
     "H",
     "R",
 )
+
+
+# ---------------------------------------------------------------------- compiled kernels
+# The per-sample loop over plain arrays, compiled by numba (cache=True: once per source change).
+# error_model="numpy": a division by zero gives inf/nan as in numpy instead of raising.
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@njit(**_JIT)
+def _quadratic_forms(x, K, c, M, M_diag, diag_only, twin, q_stop, q, dx):
+    """q[k] = |M_k (x - c_k)|^2 = (x - c_k)^T D_k (x - c_k) for the fields k < K, the exponent of
+    the activation w_k(x) = exp(-q_k / 2). A sum stops once it exceeds q_stop (the terms are
+    non-negative, so the full sum would too): q[k] > q_stop then holds a partial sum. twin[k]:
+    field k has field k - 1's centre and metric, hence its q. dx: scratch (n,)."""
+    n = x.shape[0]
+    for k in range(K):
+        if twin[k]:
+            q[k] = q[k - 1]
+            continue
+        total = 0.0
+        if diag_only:  # M diagonal: M dx is an elementwise product
+            for i in range(n):
+                m_dx = M_diag[k, i] * (x[i] - c[k, i])
+                total += m_dx * m_dx
+                if total > q_stop:
+                    break
+        else:
+            for j in range(n):
+                dx[j] = x[j] - c[k, j]
+            for i in range(n):
+                m_dx = 0.0
+                for j in range(n):
+                    m_dx += M[k, i, j] * dx[j]
+                total += m_dx * m_dx
+                if total > q_stop:
+                    break
+        q[k] = total
+
+
+@njit(**_JIT)
+def _metric_norm(k, M, M_diag, diag_only):
+    """|D_k|_F with D = M^T M (the pruning criterion)."""
+    n = M.shape[1]
+    total = 0.0
+    if diag_only:
+        for i in range(n):
+            d = M_diag[k, i] * M_diag[k, i]
+            total += d * d
+        return np.sqrt(total)
+    for i in range(n):
+        for j in range(n):
+            d = 0.0
+            for r in range(n):
+                d += M[k, r, i] * M[k, r, j]
+            total += d * d
+    return np.sqrt(total)
+
+
+@njit(**_JIT)
+def _same_field(a, b, c, M, M_diag, diag_only):
+    """Fields a and b have the same centre and metric."""
+    n = c.shape[1]
+    for i in range(n):
+        if c[a, i] != c[b, i]:
+            return False
+        if diag_only:
+            if M_diag[a, i] != M_diag[b, i]:
+                return False
+        else:
+            for j in range(n):
+                if M[a, i, j] != M[b, i, j]:
+                    return False
+    return True
+
+
+@njit(**_JIT)
+def _copy_field(
+    src, dst, out, c, M, M_diag, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, E, H, R
+):
+    out[dst] = out[src]
+    c[dst] = c[src]
+    M[dst] = M[src]
+    M_diag[dst] = M_diag[src]
+    W[dst] = W[src]
+    x0[dst] = x0[src]
+    beta0[dst] = beta0[src]
+    lam[dst] = lam[src]
+    U[dst] = U[src]
+    P[dst] = P[src]
+    SS[dst] = SS[src]
+    SR[dst] = SR[src]
+    SZ[dst] = SZ[src]
+    beta[dst] = beta[src]
+    sse[dst] = sse[src]
+    ndata[dst] = ndata[src]
+    nproj[dst] = nproj[src]
+    nseen[dst] = nseen[src]
+    E[dst] = E[src]
+    H[dst] = H[src]
+    R[dst] = R[src]
+
+
+@njit(**_JIT)
+def _update_metric(
+    k,
+    w,
+    x,
+    e_final,
+    leverage,
+    s_all,
+    res_all,
+    c,
+    M,
+    M_diag,
+    W,
+    SS,
+    E,
+    H,
+    R,
+    init_M,
+    lam_k,
+    diag_only,
+    alpha,
+    penalty,
+    max_leverage,
+):
+    """Stochastic gradient step on the penalised leave-one-out cost J of field k (module doc)."""
+    n = x.shape[0]
+    n_proj_max = s_all.shape[0]
+    h = min(leverage, max_leverage)
+    e_cv = e_final / (1.0 - h)
+    # Memory terms (sums over past samples, with forgetting): E = sum w e_cv^2,
+    # H_r = sum w s_r e_cv / (1 - h), R_r = sum w^2 s_r^2 e_cv^2 / (1 - h).
+    E[k] = lam_k * E[k] + w * e_cv * e_cv
+    coef_h = w * e_cv / (1.0 - h)
+    coef_r = w * w * e_cv * e_cv / (1.0 - h)
+    for r in range(n_proj_max):
+        s = s_all[r]
+        lr = lam_k if s != 0.0 else 1.0
+        H[k, r] = lr * H[k, r] + coef_h * s
+        R[k, r] = lr * R[k, r] + coef_r * s * s
+    big_w = W[k]
+    # dJ1/dw: the direct terms (-E/W^2 + e_cv^2/W), the change of the slopes beta_r with w (H)
+    # and of the leverages (R); P_r = 1 / SS_r of the univariate regressions.
+    slope_terms = 0.0
+    leverage_terms = 0.0
+    for r in range(n_proj_max):
+        p_inv = 1.0 / SS[k, r]
+        slope_terms += p_inv * s_all[r] * res_all[r] * H[k, r]
+        leverage_terms += p_inv * p_inv * s_all[r] * s_all[r] * R[k, r]
+    djdw = (e_cv * e_cv - E[k] / big_w) / big_w
+    djdw -= 2.0 / big_w * slope_terms
+    djdw -= 2.0 / big_w * leverage_terms
+    penalty_scale = 4.0 * penalty / n  # dJ2/dM = 4 gamma/N M D
+    w_over_big_w = w / big_w
+    step = np.zeros((n, n))
+    scale = 0.0
+    biggest = 0.0
+    if diag_only:
+        for i in range(n):
+            m_ii = M_diag[k, i]
+            dx = x[i] - c[k, i]
+            dwdm = -w * (m_ii * dx) * dx  # d exp(-|M dx|^2/2) / dM_ii
+            grad = djdw * dwdm + w_over_big_w * (penalty_scale * (m_ii * (m_ii * m_ii)))
+            step[i, i] = -alpha * grad
+            scale = max(scale, abs(m_ii))
+            biggest = max(biggest, abs(step[i, i]))
+    else:
+        m_dx = np.zeros(n)
+        dx = np.empty(n)
+        for j in range(n):
+            dx[j] = x[j] - c[k, j]
+        for i in range(n):
+            for j in range(n):
+                m_dx[i] += M[k, i, j] * dx[j]
+        D = np.zeros((n, n))
+        for i in range(n):
+            for j in range(n):
+                for r in range(n):
+                    D[i, j] += M[k, r, i] * M[k, r, j]
+        for i in range(n):
+            for j in range(n):
+                scale = max(scale, abs(M[k, i, j]))
+            for j in range(i, n):  # M stays upper triangular
+                m_d = 0.0
+                for r in range(n):
+                    m_d += M[k, i, r] * D[r, j]
+                grad = djdw * (-w * m_dx[i] * dx[j]) + w_over_big_w * (penalty_scale * m_d)
+                step[i, j] = -alpha * grad
+                biggest = max(biggest, abs(step[i, j]))
+    # Each step changes M by at most 10 %; D never widens beyond 100 x init_D.
+    limit = 0.1 * scale / max(biggest, 1e-300) if biggest > 0.1 * scale else 1.0
+    for i in range(n):
+        if diag_only:
+            new = M_diag[k, i] + step[i, i] * limit
+        else:
+            for j in range(i + 1, n):
+                M[k, i, j] = M[k, i, j] + step[i, j] * limit
+            new = M[k, i, i] + step[i, i] * limit
+        floor = 0.1 * abs(init_M[i, i])
+        if new < floor:
+            new = floor
+        M[k, i, i] = new
+        M_diag[k, i] = new
+
+
+@njit(**_JIT)
+def _update_fields(
+    x,
+    y,
+    K,
+    out,
+    w_all,
+    w_cutoff,
+    c,
+    M,
+    M_diag,
+    twin,
+    W,
+    x0,
+    beta0,
+    lam,
+    U,
+    P,
+    SS,
+    SR,
+    SZ,
+    beta,
+    sse,
+    ndata,
+    nproj,
+    nseen,
+    E,
+    H,
+    R,
+    init_M,
+    z,
+    s_all,
+    res_all,
+    tau_lambda,
+    final_lambda,
+    init_S2,
+    add_threshold,
+    min_data_add,
+    update_D,
+    diag_only,
+    alpha,
+    penalty,
+    max_leverage,
+):
+    """Incremental weighted PLS update (the paper's Table 1) of the fields k < K activated above
+    w_cutoff by x (activations w_all), towards their output's target y[out[k]].
+    z, s_all, res_all: scratch (n,), (R,), (R,)."""
+    n = x.shape[0]
+    n_proj_max = U.shape[1]
+    for k in range(K):
+        w = w_all[k]
+        if not w > w_cutoff:
+            continue
+        y_k = y[out[k]]
+        lam_k = lam[k]
+        lam_w = lam_k * W[k]
+        w_new = lam_w + w
+        for i in range(n):
+            x0_i = (lam_w * x0[k, i] + w * x[i]) / w_new
+            x0[k, i] = x0_i
+            z[i] = x[i] - x0_i
+        beta0[k] = (lam_w * beta0[k] + w * y_k) / w_new
+        W[k] = w_new
+        res = y_k - beta0[k]
+        n_proj = nproj[k]
+        leverage = 0.0
+        for r in range(n_proj_max):
+            s_all[r] = 0.0
+            res_all[r] = 0.0
+        for r in range(n_proj):
+            # u_r <- lambda u_r + w z res; s_r = z^T u_r / |u_r|
+            u_r = U[k, r]
+            sz_r = SZ[k, r]
+            p_r = P[k, r]
+            norm2 = 0.0
+            zu = 0.0
+            for i in range(n):
+                u = lam_k * u_r[i] + w * z[i] * res
+                u_r[i] = u
+                norm2 += u * u
+                zu += z[i] * u
+            s = zu / max(np.sqrt(norm2), 1e-300)
+            ss = lam_k * SS[k, r] + w * s * s
+            sr = lam_k * SR[k, r] + w * s * res
+            SS[k, r] = ss
+            SR[k, r] = sr
+            beta_r = sr / ss
+            beta[k, r] = beta_r
+            # SZ_r <- lambda SZ_r + w z s_r; p_r = SZ_r / SS_r; z <- z - s_r p_r
+            for i in range(n):
+                sz = lam_k * sz_r[i] + w * z[i] * s
+                sz_r[i] = sz
+                p = sz / ss
+                p_r[i] = p
+                z[i] = z[i] - s * p
+            res = res - s * beta_r
+            sse[k, r] = lam_k * sse[k, r] + w * res * res
+            ndata[k, r] = lam_k * ndata[k, r] + w
+            if update_D:  # leverage and per-projection residuals feed only the metric update
+                leverage += w * s * s / ss
+                s_all[r] = s
+                res_all[r] = res
+        nseen[k] += 1.0
+        # Add a projection where the last one's weighted MSE fell below add_threshold times the one before.
+        if n_proj >= 2 and n_proj < n_proj_max:
+            n_last = ndata[k, n_proj - 1]
+            mse_last = sse[k, n_proj - 1] / max(n_last, 1e-300)
+            mse_prev = sse[k, n_proj - 2] / max(ndata[k, n_proj - 2], 1e-300)
+            if n_last > min_data_add and mse_last < add_threshold * mse_prev:
+                SS[k, n_proj] = init_S2
+                nproj[k] = n_proj + 1
+        if update_D and nseen[k] > 2.0 * n:  # D adapted only after 2 N samples
+            _update_metric(
+                k,
+                w,
+                x,
+                res,
+                leverage,
+                s_all,
+                res_all,
+                c,
+                M,
+                M_diag,
+                W,
+                SS,
+                E,
+                H,
+                R,
+                init_M,
+                lam_k,
+                diag_only,
+                alpha,
+                penalty,
+                max_leverage,
+            )
+            twin[k] = False  # the metric moved: no longer field k - 1's nor k + 1's
+            if k + 1 < K:
+                twin[k + 1] = False
+        lam[k] = tau_lambda * lam_k + (1.0 - tau_lambda) * final_lambda
+
+
+@njit(**_JIT)
+def _learn_samples(
+    Xn,
+    Yn,
+    start,
+    K,
+    out,
+    c,
+    M,
+    M_diag,
+    twin,
+    W,
+    x0,
+    beta0,
+    lam,
+    U,
+    P,
+    SS,
+    SR,
+    SZ,
+    beta,
+    sse,
+    ndata,
+    nproj,
+    nseen,
+    E,
+    H,
+    R,
+    init_M,
+    init_M_diag,
+    max_fields,
+    init_projections,
+    w_gen,
+    w_prune,
+    w_cutoff,
+    q_stop,
+    init_lambda,
+    tau_lambda,
+    final_lambda,
+    init_S2,
+    add_threshold,
+    min_data_add,
+    update_D,
+    diag_only,
+    alpha,
+    penalty,
+    max_leverage,
+):
+    """LWPR's update for the samples start.. of (Xn, Yn) (normalised) in order. Returns (number of
+    fields, index of the next sample): it stops early when a sample might need more fields than
+    the arrays hold (the caller grows them and calls again)."""
+    n_samples, n = Xn.shape
+    n_out = Yn.shape[1]
+    capacity = out.shape[0]
+    n_proj_max = U.shape[1]
+    w_all = np.zeros(capacity)
+    q_all = np.zeros(capacity)
+    q_exact = np.zeros(capacity)
+    responding = np.zeros(n_out, dtype=np.bool_)
+    dx = np.empty(n)
+    z = np.empty(n)
+    s_all = np.zeros(n_proj_max)
+    res_all = np.zeros(n_proj_max)
+    for i in range(start, n_samples):
+        if K + n_out > capacity and K < max_fields:
+            return K, i
+        x = Xn[i]
+        y = Yn[i]
+        # Activations; fields below every threshold (q > q_stop) get 0.
+        _quadratic_forms(x, K, c, M, M_diag, diag_only, twin, q_stop, q_all, dx)
+        for k in range(K):
+            w_all[k] = np.exp(-0.5 * q_all[k]) if q_all[k] <= q_stop else 0.0
+        # RF creation (per output): no RF of that output responds above w_gen.
+        responding[:] = False
+        for k in range(K):
+            if w_all[k] >= w_gen:
+                responding[out[k]] = True
+        old_K = K
+        for o in range(n_out):
+            if responding[o] or K >= max_fields:
+                continue
+            source = -1  # the library starts from the closest RF's metric
+            if update_D:
+                _quadratic_forms(x, old_K, c, M, M_diag, diag_only, twin, np.inf, q_exact, dx)
+                best = -1.0
+                for k in range(old_K):
+                    if out[k] == o:
+                        w_exact = np.exp(-0.5 * q_exact[k])
+                        if w_exact > best:
+                            best, source = w_exact, k
+            out[K] = o
+            c[K] = x
+            if source >= 0:
+                M[K] = M[source]
+                M_diag[K] = M_diag[source]
+            else:
+                M[K] = init_M
+                M_diag[K] = init_M_diag
+            W[K] = 0.0
+            x0[K] = x
+            beta0[K] = y[o]
+            lam[K] = init_lambda
+            U[K] = 0.0
+            P[K] = 0.0
+            SS[K] = init_S2
+            SR[K] = 0.0
+            SZ[K] = 0.0
+            beta[K] = 0.0
+            sse[K] = 0.0
+            ndata[K] = 0.0
+            nproj[K] = init_projections
+            nseen[K] = 0.0
+            E[K] = 0.0
+            H[K] = 0.0
+            R[K] = 0.0
+            w_all[K] = 1.0  # centred on x
+            twin[K] = K > 0 and _same_field(K - 1, K, c, M, M_diag, diag_only)
+            K += 1
+        # Pruning: two RFs of one output both above w_prune -> drop the one with the larger |D|_F.
+        if w_prune < 1.0:
+            for o in range(n_out):
+                strong = 0
+                drop = -1
+                largest = -1.0
+                for k in range(K):
+                    if out[k] == o and w_all[k] > w_prune:
+                        strong += 1
+                        norm = _metric_norm(k, M, M_diag, diag_only)
+                        if norm > largest:
+                            largest, drop = norm, k
+                if strong >= 2:
+                    last = K - 1
+                    if drop != last:
+                        _copy_field(
+                            last,
+                            drop,
+                            out,
+                            c,
+                            M,
+                            M_diag,
+                            W,
+                            x0,
+                            beta0,
+                            lam,
+                            U,
+                            P,
+                            SS,
+                            SR,
+                            SZ,
+                            beta,
+                            sse,
+                            ndata,
+                            nproj,
+                            nseen,
+                            E,
+                            H,
+                            R,
+                        )
+                        w_all[drop] = w_all[last]
+                        twin[drop] = False
+                        if drop + 1 < last:
+                            twin[drop + 1] = False
+                    K -= 1
+        _update_fields(
+            x,
+            y,
+            K,
+            out,
+            w_all,
+            w_cutoff,
+            c,
+            M,
+            M_diag,
+            twin,
+            W,
+            x0,
+            beta0,
+            lam,
+            U,
+            P,
+            SS,
+            SR,
+            SZ,
+            beta,
+            sse,
+            ndata,
+            nproj,
+            nseen,
+            E,
+            H,
+            R,
+            init_M,
+            z,
+            s_all,
+            res_all,
+            tau_lambda,
+            final_lambda,
+            init_S2,
+            add_threshold,
+            min_data_add,
+            update_D,
+            diag_only,
+            alpha,
+            penalty,
+            max_leverage,
+        )
+    return K, n_samples
+
+
+@njit(**_JIT)
+def _predict_rows(Xn, K, out, c, M, M_diag, twin, diag_only, x0, beta0, unit, P, beta, nproj, w_cutoff, q_stop, result):
+    """result[i] = the activation-weighted mean of the local models of the fields active at
+    Xn[i] (normalised), or where none of an output is, the softmax-weighted offsets beta_0."""
+    n_rows, n = Xn.shape
+    n_out = result.shape[1]
+    num = np.zeros(n_out)
+    den = np.zeros(n_out)
+    z = np.empty(n)
+    dx = np.empty(n)
+    q = np.empty(K)
+    for row in range(n_rows):
+        x = Xn[row]
+        num[:] = 0.0
+        den[:] = 0.0
+        _quadratic_forms(x, K, c, M, M_diag, diag_only, twin, q_stop, q, dx)
+        for k in range(K):
+            if q[k] > q_stop:
+                continue
+            w = np.exp(-0.5 * q[k])
+            if not w > w_cutoff:
+                continue
+            y = beta0[k]
+            for i in range(n):
+                z[i] = x[i] - x0[k, i]
+            for r in range(nproj[k]):
+                s = 0.0
+                for i in range(n):
+                    s += z[i] * unit[k, r, i]
+                y += s * beta[k, r]
+                for i in range(n):
+                    z[i] = z[i] - s * P[k, r, i]
+            num[out[k]] += w * y
+            den[out[k]] += w
+        exact = False
+        for o in range(n_out):
+            if den[o] > 0.0:
+                result[row, o] = num[o] / den[o]
+                continue
+            # Fallback where no RF of the output is active: offsets of the nearest RFs.
+            if not exact:
+                _quadratic_forms(x, K, c, M, M_diag, diag_only, twin, np.inf, q, dx)
+                exact = True
+            top = -np.inf
+            for k in range(K):
+                if out[k] == o:
+                    top = max(top, -0.5 * q[k])
+            soft_sum = 0.0
+            weighted = 0.0
+            if top > -np.inf:
+                for k in range(K):
+                    if out[k] == o:
+                        soft = np.exp(-0.5 * q[k] - top)
+                        soft_sum += soft
+                        weighted += soft * beta0[k]
+            result[row, o] = weighted / max(soft_sum, 1e-300)
+
+
+def _twin_flags(c: Array, M: Array, M_diag: Array, diag_only: bool, K: int) -> Array:
+    """twin[k]: field k has the same centre and metric as field k - 1 (with a fixed metric the
+    fields of all outputs that one sample creates), so its activation is field k - 1's."""
+    twin = np.zeros(len(c), dtype=np.bool_)
+    if K > 1:
+        metric = M_diag if diag_only else M.reshape(len(M), -1)
+        twin[1:K] = np.all(c[1:K] == c[: K - 1], axis=1) & np.all(metric[1:K] == metric[: K - 1], axis=1)
+    return twin
+
+
+def _stop_exponent(threshold: float) -> float:
+    """q above which exp(-q/2) is surely below threshold (with a margin for rounding)."""
+    if threshold <= 0.0:
+        return np.inf
+    return max(-2.0 * math.log(threshold), 0.0) * (1.0 + 1e-6) + 1e-12
 
 
 class LWPR(BaseEstimator, RegressorMixin):
@@ -171,7 +808,6 @@ class LWPR(BaseEstimator, RegressorMixin):
         self.n_outputs_ = n_out
         r = self.max_projections_
         self._K = 0
-        self._diagonals = None
         self.out_ = np.zeros(capacity, dtype=np.int64)
         self.c_ = np.zeros((capacity, n_in))
         self.M_ = np.zeros((capacity, n_in, n_in))
@@ -266,226 +902,67 @@ class LWPR(BaseEstimator, RegressorMixin):
         return self
 
     def _learn(self, X: Array, Y: Array) -> None:
+        """LWPR's per-sample update (paper Table 1) for the samples in order (_learn_samples)."""
         self._tables = None
-        self._diagonals = None
-        Xn = X / self.norm_in_
-        Yn = Y / self.norm_out_
-        for x, y in zip(Xn, Yn):
-            self._update(x, y)
+        Xn = np.ascontiguousarray(X / self.norm_in_)
+        Yn = np.ascontiguousarray(Y / self.norm_out_)
+        thresholds = [self.w_gen, self.w_cutoff] + ([self.w_prune] if self.w_prune < 1.0 else [])
+        q_stop = _stop_exponent(float(min(thresholds)))
+        init_M = np.ascontiguousarray(self.init_M_, dtype=float)
+        start = 0
+        while start < len(Xn):
+            M_diag = np.ascontiguousarray(np.einsum("kii->ki", self.M_))  # contiguous: the activations read it
+            twin = _twin_flags(self.c_, self.M_, M_diag, bool(self.diag_only), self._K)
+            self._K, start = _learn_samples(
+                Xn,
+                Yn,
+                start,
+                int(self._K),
+                self.out_,
+                self.c_,
+                self.M_,
+                M_diag,
+                twin,
+                self.W_,
+                self.x0_,
+                self.beta0_,
+                self.lam_,
+                self.U_,
+                self.P_,
+                self.SS_,
+                self.SR_,
+                self.SZ_,
+                self.beta_,
+                self.sse_,
+                self.ndata_,
+                self.nproj_,
+                self.nseen_,
+                self.E_,
+                self.H_,
+                self.R_,
+                init_M,
+                np.ascontiguousarray(np.diag(init_M)),
+                int(self.max_receptive_fields),
+                int(self.init_projections_),
+                float(self.w_gen),
+                float(self.w_prune),
+                float(self.w_cutoff),
+                q_stop,
+                float(self.init_lambda),
+                float(self.tau_lambda),
+                float(self.final_lambda),
+                float(self.init_S2),
+                float(self.add_threshold),
+                float(self.min_data_add),
+                bool(self.update_D),
+                bool(self.diag_only),
+                float(self.init_alpha),
+                float(self.penalty),
+                float(self.max_leverage),
+            )
+            if start < len(Xn):  # the next sample may need more fields than the arrays hold
+                self._grow()
         self.n_data_ += len(X)
-
-    def _activations(self, x: Array) -> tuple[Array, Array]:
-        k = self._K
-        dx = x - self.c_[:k]
-        if self.diag_only:  # M diagonal: M dx is an elementwise product (the same numbers)
-            mdx = self._metric_diagonals()[:k] * dx
-        else:
-            mdx = np.einsum("kij,kj->ki", self.M_[:k], dx)
-        return np.exp(-0.5 * np.einsum("ki,ki->k", mdx, mdx)), dx
-
-    def _metric_diagonals(self) -> Array:
-        """The diagonals of the M_k (K, n) in one contiguous array, cached until an M changes
-        (read from the (K, n, n) array they are strided, which made the activations slow)."""
-        cache = getattr(self, "_diagonals", None)
-        if cache is None or len(cache) != self._K:
-            cache = np.ascontiguousarray(np.einsum("kii->ki", self.M_[: self._K]))
-            self._diagonals = cache
-        return cache
-
-    def _add_rf(self, x: Array, y: float, output: int, w: Array) -> None:
-        if self._K >= self.max_receptive_fields:
-            return
-        if self._K == len(self.out_):
-            self._grow()
-        k = self._K
-        same = np.flatnonzero(self.out_[:k] == output)
-        if self.update_D and len(same):  # the library starts from the closest RF's metric
-            m = self.M_[same[np.argmax(w[same])]]
-        else:
-            m = self.init_M_
-        self.out_[k] = output
-        self.c_[k] = x
-        self.M_[k] = m
-        self._diagonals = None
-        self.W_[k] = 0.0
-        self.x0_[k] = x
-        self.beta0_[k] = y
-        self.lam_[k] = self.init_lambda
-        self.U_[k] = 0.0
-        self.P_[k] = 0.0
-        self.SS_[k] = self.init_S2
-        self.SR_[k] = 0.0
-        self.SZ_[k] = 0.0
-        self.beta_[k] = 0.0
-        self.sse_[k] = 0.0
-        self.ndata_[k] = 0.0
-        self.nproj_[k] = self.init_projections_
-        self.nseen_[k] = 0.0
-        self.E_[k] = 0.0
-        self.H_[k] = 0.0
-        self.R_[k] = 0.0
-        self._K += 1
-
-    def _remove_rf(self, k: int) -> None:
-        last = self._K - 1
-        if k != last:
-            for name in _STATE_FIELDS:
-                arr = getattr(self, name + "_")
-                arr[k] = arr[last]
-        self._K -= 1
-        self._diagonals = None
-
-    def _update(self, x: Array, y: Array) -> None:
-        w, _ = self._activations(x)
-        # RF creation (per output): no RF of that output responds above w_gen.
-        responding = np.zeros(self.n_outputs_, dtype=bool)
-        responding[self.out_[: self._K][w >= self.w_gen]] = True
-        needed = np.flatnonzero(~responding).tolist()
-        for o in needed:
-            self._add_rf(x, y[o], o, np.concatenate([w, np.zeros(self._K - len(w))]))
-        if needed:
-            w, _ = self._activations(x)
-        # Pruning: two RFs of one output both above w_prune -> drop the smaller field.
-        if self.w_prune < 1.0:
-            for o in range(self.n_outputs_):
-                strong = np.flatnonzero((self.out_[: self._K] == o) & (w > self.w_prune))
-                if len(strong) >= 2:
-                    norms = np.linalg.norm(np.einsum("kji,kjl->kil", self.M_[strong], self.M_[strong]), axis=(1, 2))
-                    self._remove_rf(int(strong[np.argmax(norms)]))
-                    w, _ = self._activations(x)
-        active = np.flatnonzero(w > self.w_cutoff)
-        if not len(active):
-            return
-        self._update_rfs(active, w[active], x, y[self.out_[active]])
-
-    def _update_rfs(self, a: Array, w: Array, x: Array, y: Array) -> None:
-        """Incremental weighted PLS update of receptive fields a (paper Table 1), vectorised."""
-        lam = self.lam_[a]
-        big_w = self.W_[a]
-        w_new = lam * big_w + w
-        x0 = (lam[:, None] * big_w[:, None] * self.x0_[a] + w[:, None] * x) / w_new[:, None]
-        beta0 = (lam * big_w * self.beta0_[a] + w * y) / w_new
-        self.W_[a], self.x0_[a], self.beta0_[a] = w_new, x0, beta0
-        z = x - x0
-        res = y - beta0
-        nproj = self.nproj_[a]
-        rmax = int(nproj.max())
-        # Gather once, update the local copies, scatter back once (fancy indexing is slow); only
-        # the projections in use (rmax of max_projections_). P and beta are recomputed for every
-        # r < rmax (unused projections keep SZ = SR = 0, so 0), hence not gathered.
-        U, SZ = self.U_[a, :rmax], self.SZ_[a, :rmax]
-        SS, SR = self.SS_[a, :rmax], self.SR_[a, :rmax]
-        sse, ndata = self.sse_[a, :rmax], self.ndata_[a, :rmax]
-        P = np.empty_like(U)
-        beta_all = np.empty_like(SS)
-        track = self.update_D  # leverage and per-projection residuals feed only the metric update
-        leverage = np.zeros(len(a))
-        s_all = np.zeros((len(a), self.max_projections_))
-        res_all = np.zeros((len(a), self.max_projections_))
-        all_on_below = int(nproj.min())
-        for r in range(rmax):
-            if r < all_on_below:  # every field uses projection r: no masking needed
-                on, wr, lr = None, w, lam
-            else:
-                on = r < nproj
-                wr = np.where(on, w, 0.0)
-                lr = np.where(on, lam, 1.0)
-            wz = wr[:, None] * z
-            u = lr[:, None] * U[:, r] + wz * res[:, None]
-            U[:, r] = u
-            norm = np.sqrt(np.einsum("kd,kd->k", u, u))
-            s = np.einsum("kd,kd->k", z, u) / np.maximum(norm, 1e-300)
-            ss = lr * SS[:, r] + wr * s * s
-            sr = lr * SR[:, r] + wr * s * res
-            sz = lr[:, None] * SZ[:, r] + wz * s[:, None]
-            SS[:, r], SR[:, r], SZ[:, r] = ss, sr, sz
-            beta = sr / ss
-            p = sz / ss[:, None]
-            beta_all[:, r], P[:, r] = beta, p
-            if on is not None:
-                s = np.where(on, s, 0.0)
-            z = z - s[:, None] * p
-            res = res - s * beta
-            sse[:, r] = lr * sse[:, r] + wr * res * res
-            ndata[:, r] = lr * ndata[:, r] + wr
-            if track:
-                leverage += wr * s * s / ss
-                s_all[:, r] = s
-                res_all[:, r] = res if on is None else np.where(on, res, 0.0)
-        self.U_[a, :rmax], self.P_[a, :rmax], self.SZ_[a, :rmax] = U, P, SZ
-        self.SS_[a, :rmax], self.SR_[a, :rmax] = SS, SR
-        self.beta_[a, :rmax], self.sse_[a, :rmax], self.ndata_[a, :rmax] = beta_all, sse, ndata
-        self.nseen_[a] += 1.0
-        self._maybe_add_projection(a, nproj, sse, ndata)
-        if self.update_D:
-            self._update_metric(a, w, x, res, leverage, s_all, res_all)
-        self.lam_[a] = self.tau_lambda * lam + (1.0 - self.tau_lambda) * self.final_lambda
-
-    def _maybe_add_projection(self, a: Array, nproj: Array, sse: Array, ndata: Array) -> None:
-        """Add a projection where the last one's weighted MSE fell below add_threshold times the
-        one before it; nproj, sse, ndata (A, >= max nproj) are the fields' current values."""
-        can = (nproj >= 2) & (nproj < self.max_projections_)
-        if not np.any(can):
-            return
-        idx = np.arange(len(a))
-        last = np.clip(nproj - 1, 0, self.max_projections_ - 1)
-        prev = np.clip(nproj - 2, 0, self.max_projections_ - 1)
-        n_last = ndata[idx, last]
-        mse_last = sse[idx, last] / np.maximum(n_last, 1e-300)
-        mse_prev = sse[idx, prev] / np.maximum(ndata[idx, prev], 1e-300)
-        add = can & (n_last > self.min_data_add) & (mse_last < self.add_threshold * mse_prev)
-        if np.any(add):
-            rows = a[add]
-            new = self.nproj_[rows]
-            self.SS_[rows, new] = self.init_S2
-            self.nproj_[rows] = new + 1
-
-    def _update_metric(
-        self, a: Array, w: Array, x: Array, e: Array, leverage: Array, s_all: Array, res_all: Array
-    ) -> None:
-        """Stochastic gradient step on the penalised leave-one-out cost J (see module doc)."""
-        ready = self.nseen_[a] > 2.0 * self.n_features_in_
-        if not np.any(ready):
-            return
-        a, w, e, leverage, s_all, res_all = a[ready], w[ready], e[ready], leverage[ready], s_all[ready], res_all[ready]
-        lam = self.lam_[a]
-        h = np.minimum(leverage, self.max_leverage)
-        e_cv = e / (1.0 - h)
-        # Memory terms (sums over past samples, with forgetting): E = sum w e_cv^2,
-        # H_r = sum w s_r e_cv / (1 - h), R_r = sum w^2 s_r^2 e_cv^2 / (1 - h).
-        self.E_[a] = lam * self.E_[a] + w * e_cv * e_cv
-        on = s_all != 0.0
-        lr = np.where(on, lam[:, None], 1.0)
-        self.H_[a] = lr * self.H_[a] + (w * e_cv / (1.0 - h))[:, None] * s_all
-        self.R_[a] = lr * self.R_[a] + (w * w * e_cv * e_cv / (1.0 - h))[:, None] * s_all * s_all
-        big_w = self.W_[a]
-        p_inv = 1.0 / self.SS_[a]  # P_r of the univariate regressions
-        # dJ1/dw: the direct terms (-E/W^2 + e_cv^2/W), the change of the slopes beta_r with w (H)
-        # and of the leverages (R).
-        djdw = (e_cv * e_cv - self.E_[a] / big_w) / big_w
-        djdw -= 2.0 / big_w * np.sum(p_inv * s_all * res_all * self.H_[a], axis=1)
-        djdw -= 2.0 / big_w * np.sum(p_inv * p_inv * s_all * s_all * self.R_[a], axis=1)
-        m = self.M_[a]
-        dx = x - self.c_[a]
-        mdx = np.einsum("kij,kj->ki", m, dx)
-        dwdm = -w[:, None, None] * mdx[:, :, None] * dx[:, None, :]  # d exp(-|M dx|^2/2) / dM
-        d = np.einsum("kji,kjl->kil", m, m)
-        dj2dm = 4.0 * self.penalty / self.n_features_in_ * np.einsum("kij,kjl->kil", m, d)
-        grad = djdw[:, None, None] * dwdm + (w / big_w)[:, None, None] * dj2dm
-        if self.diag_only:
-            grad = grad * np.eye(self.n_features_in_)
-        else:
-            grad = np.triu(grad)
-        step = -self.init_alpha * grad
-        scale = np.abs(m).max(axis=(1, 2))
-        biggest = np.abs(step).max(axis=(1, 2))
-        limit = np.where(biggest > 0.1 * scale, 0.1 * scale / np.maximum(biggest, 1e-300), 1.0)
-        new_m = m + step * limit[:, None, None]
-        diag = np.einsum("kii->ki", new_m)
-        floor = 0.1 * np.abs(np.diag(self.init_M_))  # D never widens beyond 100 x init_D
-        new_m[:, np.arange(self.n_features_in_), np.arange(self.n_features_in_)] = np.maximum(diag, floor)
-        self.M_[a] = new_m
-        self._diagonals = None
 
     # ------------------------------------------------------------------ prediction
 
@@ -501,70 +978,49 @@ class LWPR(BaseEstimator, RegressorMixin):
             raise ValueError(f"X: expected shape (n, {self.n_features_in_}), got {X.shape}")
         if not np.all(np.isfinite(X)):
             raise ValueError("X: contains NaN or infinite values")
+        tables = self._prediction_tables()
         out = np.empty((len(X), self.n_outputs_))
-        chunk = max(1, 2_000_000 // max(1, self._K * self.n_features_in_))
-        for start in range(0, len(X), chunk):
-            out[start : start + chunk] = self._predict_normalised(X[start : start + chunk] / self.norm_in_)
+        _predict_rows(
+            np.ascontiguousarray(X / self.norm_in_),
+            int(self._K),
+            self.out_,
+            self.c_,
+            self.M_,
+            tables["diag"],
+            tables["twin"],
+            bool(self.diag_only),
+            self.x0_,
+            self.beta0_,
+            tables["unit"],
+            self.P_,
+            self.beta_,
+            self.nproj_,
+            float(self.w_cutoff),
+            tables["q_stop"],
+            out,
+        )
         out *= self.norm_out_
         if getattr(self, "_one_d", False):
             out = out[:, 0]
         return out[0] if single else out
 
-    def _prediction_tables(self) -> dict[str, Array]:
-        """Quantities fixed between updates (recomputed after learning)."""
+    def _prediction_tables(self) -> dict[str, Any]:
+        """Quantities fixed between updates (recomputed after learning): the unit projection
+        directions u_r / |u_r| and the metric diagonals, contiguous."""
         cache = getattr(self, "_tables", None)
         if cache is not None and cache["K"] == self._K:
             return cache
         k = self._K
-        nproj = self.nproj_[:k]
         norms = np.linalg.norm(self.U_[:k], axis=2)
-        onehot = np.zeros((k, self.n_outputs_))
-        onehot[np.arange(k), self.out_[:k]] = 1.0
         cache = {
             "K": k,
-            "unit": self.U_[:k] / np.maximum(norms, 1e-300)[:, :, None],
-            "on": (np.arange(self.max_projections_)[None, :] < nproj[:, None]).astype(float),
-            "rmax": int(nproj.max()) if k else 0,
-            "onehot": onehot,
-            "diag": np.einsum("kii->ki", self.M_[:k]).copy() if self.diag_only else None,
+            "unit": np.ascontiguousarray(self.U_[:k] / np.maximum(norms, 1e-300)[:, :, None]),
+            "diag": np.ascontiguousarray(np.einsum("kii->ki", self.M_[:k])),
+            "twin": _twin_flags(self.c_[:k], self.M_[:k], np.einsum("kii->ki", self.M_[:k]), bool(self.diag_only), k),
+            "q_stop": _stop_exponent(float(self.w_cutoff)),
         }
         self._tables = cache
         return cache
-
-    def _predict_normalised(self, X: Array) -> Array:
-        k = self._K
-        tables = self._prediction_tables()
-        dx = X[:, None, :] - self.c_[None, :k]
-        if tables["diag"] is not None:
-            mdx = dx * tables["diag"][None]
-        else:
-            mdx = np.einsum("kij,nkj->nki", self.M_[:k], dx)
-        logw = -0.5 * np.sum(mdx * mdx, axis=2)  # (n, K)
-        w = np.exp(logw)
-        # Only the RFs active for some query contribute; the local models of the others are skipped.
-        cols = np.flatnonzero((w > self.w_cutoff).any(axis=0))
-        z = X[:, None, :] - self.x0_[cols][None]
-        yk = np.broadcast_to(self.beta0_[cols], (len(X), len(cols))).copy()
-        rmax = tables["rmax"]
-        unit, on = tables["unit"][cols, :rmax], tables["on"][cols, :rmax]
-        beta, proj = self.beta_[cols, :rmax], self.P_[cols, :rmax]
-        for r in range(rmax):
-            s = np.einsum("nkd,kd->nk", z, unit[:, r]) * on[:, r]
-            yk += s * beta[:, r]
-            z = z - s[:, :, None] * proj[None, :, r]
-        onehot = tables["onehot"]
-        w_cols = w[:, cols]
-        used = np.where(w_cols > self.w_cutoff, w_cols, 0.0)
-        num = (used * yk) @ onehot[cols]
-        den = used @ onehot[cols]
-        if np.all(den > 0.0):
-            return num / den
-        # Fallback where no RF of an output is active: offsets of the nearest RFs.
-        masked = np.where(onehot.T[None, :, :] > 0, logw[:, None, :], -np.inf)  # (n, out, K)
-        top = masked.max(axis=2, keepdims=True)
-        soft = np.exp(masked - np.where(np.isfinite(top), top, 0.0))
-        fallback = (soft @ self.beta0_[:k]) / np.maximum(soft.sum(axis=2), 1e-300)
-        return np.where(den > 0.0, num / np.where(den > 0.0, den, 1.0), fallback)
 
     # ------------------------------------------------------------------ inspection / state
 
@@ -616,7 +1072,6 @@ class LWPR(BaseEstimator, RegressorMixin):
                 )
             target[:k] = arr
         model._K = k
-        model._diagonals = None
         model.norm_in_ = np.asarray(arrays["norm_in"], dtype=float)
         model.norm_out_ = np.asarray(arrays["norm_out"], dtype=float)
         model.init_M_ = np.asarray(arrays["init_M"], dtype=float)

@@ -147,3 +147,75 @@ def test_prediction_uses_the_active_fields_and_falls_back_far_from_them(data_2d)
     # Far from every field: the offset of the nearest field, not an extrapolated linear model.
     nearest = np.argmin((((far - model.c_[:k]) * np.einsum("kii->ki", model.M_[:k])) ** 2).sum(-1))
     assert rows[-1] == pytest.approx(model.beta0_[nearest] * model.norm_out_[0])
+
+
+def frozen_reference_data() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(11)
+    x = rng.uniform(-1.0, 1.0, (400, 3))
+    y = np.stack([np.sin(2.0 * x[:, 0]) + x[:, 1] * x[:, 2], np.cos(1.5 * x[:, 1]) - 0.5 * x[:, 0] ** 2], axis=1)
+    queries = np.vstack([rng.uniform(-0.9, 0.9, (5, 3)), [[4.0, -4.0, 4.0]]])  # the last: nearest-field fallback
+    return x, y, queries
+
+
+# Fields per output and predictions at the queries of frozen_reference_data(), recorded from the
+# numpy implementation that the compiled kernels replaced (commit e9aae54): the same model to rounding.
+FROZEN_MODELS = {
+    "fixed_diagonal": (
+        {"init_D": [6.0, 4.0, 2.0], "update_D": False},
+        [8, 8],
+        [
+            [0.9495902042088387, 0.3496668497178597],
+            [-0.7847793813265268, 0.619307037089523],
+            [1.136659794633523, 0.47335145998784695],
+            [-0.6346137855783966, 0.42227748240988733],
+            [-0.8031241479793506, 0.6437429015507068],
+            [1.1817942699492705, 0.3288155222730653],
+        ],
+    ),
+    "adapted_diagonal": (
+        {"init_D": 6.0, "update_D": True, "w_prune": 0.8},
+        [12, 15],
+        [
+            [0.8916242136770841, 0.3216397901415435],
+            [-0.813975323341441, 0.641845723753905],
+            [1.1483747093106378, 0.5293174676354752],
+            [-0.6641803716008312, 0.31662248731299764],
+            [-0.6842602755665865, 0.7076892387677184],
+            [0.1905338652793926, 0.6068073372961384],
+        ],
+    ),
+    "adapted_full": (
+        {
+            "init_D": [[6.0, 1.0, 0.0], [1.0, 5.0, 0.5], [0.0, 0.5, 4.0]],
+            "diag_only": False,
+            "update_D": True,
+            "w_prune": 0.8,
+        },
+        [11, 14],
+        [
+            [0.9220843370118247, 0.3376614964027739],
+            [-0.8448381570446918, 0.6471507337885217],
+            [1.2012850578727923, 0.5841020052554933],
+            [-0.7107643388130551, 0.31889846424935203],
+            [-0.720615747352328, 0.6050425707067517],
+            [-0.9003935073683007, 0.37820402923979624],
+        ],
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FROZEN_MODELS))
+def test_learns_the_frozen_reference_model(name):
+    params, fields, predictions = FROZEN_MODELS[name]
+    x, y, queries = frozen_reference_data()
+    params = {k: np.asarray(v) if isinstance(v, list) else v for k, v in params.items()}
+    model = LWPR(norm_in=1.0, norm_out=1.0, n_passes=2, seed=4, **params).fit(x, y)
+    assert model.n_receptive_fields_.tolist() == fields
+    np.testing.assert_allclose(model.predict(queries), predictions, rtol=1e-9, atol=1e-12)
+
+
+def test_stops_adding_fields_at_max_receptive_fields(data_2d):
+    x, y, xt, _ = data_2d
+    model = LWPR(init_D=50.0, update_D=False, norm_in=1.0, norm_out=1.0, max_receptive_fields=7).fit(x[:300], y[:300])
+    assert model._K == 7 and model.n_receptive_fields_.sum() == 7
+    assert np.all(np.isfinite(model.predict(xt)))
