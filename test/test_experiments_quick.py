@@ -66,6 +66,35 @@ def test_quick_experiment_1_writes_table_plots_and_json(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_quick_run_of_all_experiments_writes_every_table_row_plot_and_render(tmp_path):
+    """`pushcell experiment all --quick` (the issue: at most 10 minutes; structure, not accuracy)."""
+    out = tmp_path / "all"
+    exe = Path(sys.executable).parent / "pushcell"
+    done = subprocess.run(
+        [str(exe), "experiment", "all", "--quick", "--jobs", "2", "--points", "200", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=880,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    payload = json.loads((out / "results.json").read_text())
+    assert payload["complete"] is True and payload["quick"] is True
+    assert sorted(payload["experiments"], key=int) == [str(i) for i in range(1, 10)]
+    with (out / "table.csv").open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for exp_id in range(1, 10):
+        expected = set(EXPERIMENTS[exp_id].quick_methods)
+        assert {r["method"] for r in rows if r["experiment"] == str(exp_id)} == expected, exp_id
+    assert all(float(r["E_av"]) >= 0.0 and float(r["E_f"]) >= 0.0 for r in rows)
+    assert all(u["error"] is None for u in payload["units"]), [u["error"] for u in payload["units"]]
+    renders = {f"exp{i}_prediction.png" for i in range(1, 10)}
+    assert renders <= set(payload["plots"]) and "fig_5_15.png" in payload["plots"]
+    for name in payload["plots"]:
+        assert (out / name).read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_an_interrupted_run_resumes_from_its_stored_units(tmp_path, capsys):
     out = tmp_path / "resume"
