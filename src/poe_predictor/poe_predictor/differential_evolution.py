@@ -5,7 +5,9 @@ x_trial = x_r1 + c (x_r2 - x_r3) with p, r1, r2, r3 mutually different (Eq. C.5)
 crossover with the member (Eq. C.6: a random start j and a run of k components with
 Pr(k > s) = r^s), and keeps whichever of member and crossover vector has the smaller objective.
 All P candidates of a generation are scored in one call of the objective, which must accept a
-(P, n) array and return (P,) values. Trial vectors are clipped to the bounds (Eq. C.2).
+(P, n) array and return (P,) values. Trial vectors are clipped to the bounds (Eq. C.2). The
+random numbers of a run are drawn up front; building a generation's trial vectors and the
+selection are small compiled loops (numba), as the objective is usually cheap per call.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 Array = np.ndarray
 
@@ -57,9 +60,9 @@ def differential_evolution(
     if len(pop) < size:
         pop = np.vstack([pop, rng.uniform(lower, upper, (size - len(pop), n))])
     if initial_fitness is not None and len(initial_fitness) == len(pop):
-        fit = np.asarray(initial_fitness, float)
+        fit = np.array(initial_fitness, float)  # copies: updated in place below
     else:
-        fit = np.asarray(objective(pop), float)
+        fit = np.array(objective(pop), float)
     evaluations = len(pop)
     p = len(pop)
     g = int(generations)
@@ -76,13 +79,36 @@ def differential_evolution(
     # Exponential crossover (Eq. C.6): components start, start+1, ... (mod n), length k.
     masks = ((columns[None, None, :] - starts[:, :, None]) % n) < lengths[:, :, None]  # (g, p, n)
     for gen in range(g):
-        chosen = pop[partners[gen]]  # (p, 3, n): x_r1, x_r2, x_r3
-        trial = chosen[:, 0] + factor * (chosen[:, 1] - chosen[:, 2])
-        cross = np.minimum(np.maximum(np.where(masks[gen], trial, pop), lower), upper)
+        cross = _crossover_vectors(pop, partners[gen], masks[gen], float(factor), lower, upper)
         f_cross = np.asarray(objective(cross), float)
         evaluations += p
-        better = f_cross < fit
-        pop = np.where(better[:, None], cross, pop)
-        fit = np.where(better, f_cross, fit)
+        _keep_better(pop, fit, cross, f_cross)
     best = int(np.argmin(fit))
     return DEResult(pop[best].copy(), float(fit[best]), pop, fit, evaluations)
+
+
+@njit(cache=True)
+def _crossover_vectors(pop: Array, partners: Array, mask: Array, factor: float, lower: Array, upper: Array) -> Array:
+    """One generation's candidates (P, n): x_r1 + c (x_r2 - x_r3) (Eq. C.5) where the crossover mask
+    is set, else the member (Eq. C.6), clipped to the bounds (Eq. C.2)."""
+    size, n = pop.shape
+    cross = np.empty((size, n))
+    for i in range(size):
+        r1, r2, r3 = partners[i, 0], partners[i, 1], partners[i, 2]
+        for j in range(n):
+            value = pop[r1, j] + factor * (pop[r2, j] - pop[r3, j]) if mask[i, j] else pop[i, j]
+            if value < lower[j]:
+                value = lower[j]
+            if value > upper[j]:
+                value = upper[j]
+            cross[i, j] = value
+    return cross
+
+
+@njit(cache=True)
+def _keep_better(pop: Array, fit: Array, cross: Array, f_cross: Array) -> None:
+    """Greedy selection in place: a member is replaced by its crossover vector if that is better."""
+    for i in range(len(fit)):
+        if f_cross[i] < fit[i]:
+            pop[i] = cross[i]
+            fit[i] = f_cross[i]

@@ -49,11 +49,13 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from poe_predictor import representation as rep
 from poe_predictor.differential_evolution import differential_evolution
 from poe_predictor.metrics import sample_volume
 from poe_predictor.prediction import Prediction, PredictionInputError, check_shape_kind, validate_push_request
+from poe_predictor.reductions import sum8
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
@@ -145,14 +147,15 @@ class SimplifiedPhysics:
 
     def step_energy(self, object_pose: Array, previous_pose: Array, next_finger_pose: Array):
         """A function com_twists (P,6) -> E(q) (P,) of Eq. 6.2, equal (up to rounding) to
-        step_terms(...)(body_motions(com_twists))["energy"] but with few array operations (the DE
-        calls it with small batches, so the cost is mostly per operation). Everything is computed
-        in B_t about the centre of mass: a body point v moves by d(v) = (R - I)(v - c) + t for the
-        motion (t, R) about c, and the friction and momentum norms do not depend on B_t's rotation."""
+        step_terms(...)(body_motions(com_twists))["energy"], evaluated by one compiled kernel
+        (_fused_step_energies; the DE calls it with small batches, so numpy's per-operation cost
+        dominated). Everything is computed in B_t about the centre of mass: a body point v moves by
+        d(v) = (R - I)(v - c) + t for the motion (t, R) about c, and the friction and momentum
+        norms do not depend on B_t's rotation. The tables fixed within the step are built here."""
         w_ = self.weights
         b = np.asarray(object_pose, float)
         b_rot, b_pos = b[:3, :3], b[:3, 3]
-        up = b_rot[2]  # world up in B_t
+        up = np.ascontiguousarray(b_rot[2])  # world up in B_t
         com = self.com
         centroid = self.particles.mean(axis=0)
         c_now = b_rot @ centroid + b_pos
@@ -160,43 +163,21 @@ class SimplifiedPhysics:
         back = b_rot.T @ (c_now - c_prev)  # previous centroid step, in B_t
         centroid_c = centroid - com
         v = self.particles @ b_rot.T + b_pos
-        ground_c = (self.particles[v[:, 2] <= self.contact_distance] - com).T  # V_f about c (3,G)
-        friction_weight = w_.friction / len(self.particles)
+        ground_c = np.ascontiguousarray((self.particles[v[:, 2] <= self.contact_distance] - com).T)  # V_f about c (3,G)
         finger_world = rb.transform_points(next_finger_pose, self.finger_points)
-        finger_c = (finger_world - b_pos) @ b_rot - com  # (F,3) in B_t about c
+        finger_c = np.ascontiguousarray((finger_world - b_pos) @ b_rot - com)  # (F,3) in B_t about c
         plate_axes, plate_offsets, plate_half = self._plate_tables()
         plate_offsets = plate_offsets - com @ plate_axes
-        n_plates = len(plate_half)
-        plate_half = plate_half[:, :, None]
-        corners_c = (self.vertices - com).T  # (3,V)
+        corners_c = self.vertices - com  # (V,3)
         corner_base = float(up @ com + b_pos[2])
-        radii = self.finger_radii
-        eye = np.eye(3)
+        # C_a, C_g, C_f / N, C_r: the per-particle sums of Eqs. 6.3-6.5 are means (module docstring).
+        weights = np.array([w_.momentum, w_.gravity, w_.friction / len(self.particles), w_.penetration])
+        tables = (centroid_c, back, up, ground_c, finger_c, self.finger_radii, plate_axes, plate_offsets)
+        tables += (plate_half, corners_c, corner_base, weights)
 
         def energy(com_twists: Array) -> Array:
-            x = np.atleast_2d(np.asarray(com_twists, dtype=float))
-            p = len(x)
-            rot, trans = _se3_exp_batch(x)
-            rot_minus = (rot - eye).reshape(p * 3, 3)
-            d_centroid = (rot_minus @ centroid_c).reshape(p, 3) + trans  # centroid displacement in B_t
-            acc = d_centroid - back  # Eq. 6.3 / N (in B_t axes; the norm is the same)
-            total = w_.momentum * np.sqrt((acc * acc).sum(axis=1))
-            total += w_.gravity * (d_centroid @ up)  # Eq. 6.4 / N, G = (0, 0, -1)
-            if ground_c.shape[1]:
-                slide = (rot_minus @ ground_c).reshape(p, 3, -1) + trans[:, :, None]
-                total += friction_weight * np.sqrt(np.einsum("pkg,pkg->pg", slide, slide)).sum(axis=1)  # Eq. 6.5 / N
-            # Eq. 6.6: finger points in B_t+1 = M^-1 (points in B_t); corners below the table.
-            local = ((finger_c[None, :, :] - trans[:, None, :]) @ rot).reshape(-1, 3)  # (P F, 3), about c
-            # ObjectShape.signed_distance, coordinate-major: q (L, 3, P F) over the L plates.
-            q = np.abs((plate_axes.T @ local.T - plate_offsets[:, None]).reshape(n_plates, 3, -1)) - plate_half
-            out = np.maximum(q, 0.0)
-            outside = np.sqrt(out[:, 0] * out[:, 0] + out[:, 1] * out[:, 1] + out[:, 2] * out[:, 2])
-            inside = np.minimum(np.maximum(np.maximum(q[:, 0], q[:, 1]), q[:, 2]), 0.0)
-            signed = (outside + inside).min(axis=0).reshape(p, -1)
-            penetration = np.maximum(radii - signed, 0.0).sum(axis=-1)
-            corner_z = (up @ rot) @ corners_c + (trans @ up + corner_base)[:, None]
-            penetration += np.maximum(-corner_z, 0.0).sum(axis=-1)
-            return total + w_.penetration * penetration
+            x = np.ascontiguousarray(np.atleast_2d(np.asarray(com_twists, dtype=float)))
+            return _fused_step_energies(x, *tables)
 
         return energy
 
@@ -287,38 +268,126 @@ class SimplifiedPhysics:
         return terms
 
 
-# K = w^ = (w @ _HAT).reshape(3, 3) for w (3,): the skew-symmetric matrix of Appendix A.
-_HAT = np.zeros((3, 9))
-_HAT[2, 1], _HAT[1, 2], _HAT[0, 5] = -1.0, 1.0, -1.0
-_HAT[2, 3], _HAT[1, 6], _HAT[0, 7] = 1.0, -1.0, 1.0
-_EYE9 = np.eye(3).reshape(9)
+@njit(cache=True)
+def _fused_step_energies(
+    twists: Array,
+    centroid_c: Array,
+    back: Array,
+    up: Array,
+    ground_c: Array,
+    finger_c: Array,
+    finger_radii: Array,
+    plate_axes: Array,
+    plate_offsets: Array,
+    plate_half: Array,
+    corners_c: Array,
+    corner_base: float,
+    weights: Array,
+) -> Array:
+    """E(q) (P,) of Eq. 6.2 for twists (P,6) about the centre of mass, one candidate at a time
+    (SimplifiedPhysics.step_energy prepares the tables; step_terms is the reference). In B_t about
+    the centre of mass c a body point v moves by d(v) = (R - I)(v - c) + t."""
+    energies = np.empty(len(twists))
+    rot = np.empty((3, 3))
+    rot_minus = np.empty((3, 3))  # R - I
+    trans = np.empty(3)
+    slides = np.empty(ground_c.shape[1])
+    for p in range(len(twists)):
+        _se3_exp_into(twists[p], rot, trans)
+        for i in range(3):
+            for j in range(3):
+                rot_minus[i, j] = rot[i, j] - 1.0 if i == j else rot[i, j]
+        # Eq. 6.3 / N on the centroid (in B_t axes; the norm is the same), Eq. 6.4 / N, G = (0, 0, -1).
+        acc2 = 0.0
+        rise = 0.0
+        for i in range(3):
+            d = rot_minus[i, 0] * centroid_c[0] + rot_minus[i, 1] * centroid_c[1] + rot_minus[i, 2] * centroid_c[2]
+            d += trans[i]
+            acc2 += (d - back[i]) ** 2
+            rise += d * up[i]
+        total = weights[0] * np.sqrt(acc2) + weights[1] * rise
+        # Eq. 6.5 / N over V_f: the slide |d(v)| of each particle.
+        r00, r01, r02, r10, r11, r12 = (
+            rot_minus[0, 0],
+            rot_minus[0, 1],
+            rot_minus[0, 2],
+            rot_minus[1, 0],
+            rot_minus[1, 1],
+            rot_minus[1, 2],
+        )
+        r20, r21, r22, t0, t1, t2 = rot_minus[2, 0], rot_minus[2, 1], rot_minus[2, 2], trans[0], trans[1], trans[2]
+        for g in range(len(slides)):
+            x, y, z = ground_c[0, g], ground_c[1, g], ground_c[2, g]
+            d0 = r00 * x + r01 * y + r02 * z + t0
+            d1 = r10 * x + r11 * y + r12 * z + t1
+            d2 = r20 * x + r21 * y + r22 * z + t2
+            slides[g] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        slide = sum8(slides)
+        total += weights[2] * slide
+        # Eq. 6.6: finger points in B_t+1 = M^-1 (points in B_t), their depth in the object
+        # (ObjectShape.signed_distance over the plates); corners below the table.
+        penetration = 0.0
+        for f in range(len(finger_c)):
+            r0, r1, r2 = finger_c[f, 0] - trans[0], finger_c[f, 1] - trans[1], finger_c[f, 2] - trans[2]
+            local0 = r0 * rot[0, 0] + r1 * rot[1, 0] + r2 * rot[2, 0]
+            local1 = r0 * rot[0, 1] + r1 * rot[1, 1] + r2 * rot[2, 1]
+            local2 = r0 * rot[0, 2] + r1 * rot[1, 2] + r2 * rot[2, 2]
+            signed = np.inf
+            for plate in range(len(plate_half)):
+                col = 3 * plate
+                q0 = local0 * plate_axes[0, col] + local1 * plate_axes[1, col] + local2 * plate_axes[2, col]
+                q1 = local0 * plate_axes[0, col + 1] + local1 * plate_axes[1, col + 1] + local2 * plate_axes[2, col + 1]
+                q2 = local0 * plate_axes[0, col + 2] + local1 * plate_axes[1, col + 2] + local2 * plate_axes[2, col + 2]
+                q0 = abs(q0 - plate_offsets[col]) - plate_half[plate, 0]
+                q1 = abs(q1 - plate_offsets[col + 1]) - plate_half[plate, 1]
+                q2 = abs(q2 - plate_offsets[col + 2]) - plate_half[plate, 2]
+                outside = np.sqrt(max(q0, 0.0) ** 2 + max(q1, 0.0) ** 2 + max(q2, 0.0) ** 2)
+                signed = min(signed, outside + min(max(q0, q1, q2), 0.0))
+            penetration += max(finger_radii[f] - signed, 0.0)
+        base = trans[0] * up[0] + trans[1] * up[1] + trans[2] * up[2] + corner_base
+        up_rot0 = up[0] * rot[0, 0] + up[1] * rot[1, 0] + up[2] * rot[2, 0]
+        up_rot1 = up[0] * rot[0, 1] + up[1] * rot[1, 1] + up[2] * rot[2, 1]
+        up_rot2 = up[0] * rot[0, 2] + up[1] * rot[1, 2] + up[2] * rot[2, 2]
+        below = 0.0
+        for c in range(len(corners_c)):
+            z = up_rot0 * corners_c[c, 0] + up_rot1 * corners_c[c, 1] + up_rot2 * corners_c[c, 2] + base
+            below += max(-z, 0.0)
+        energies[p] = total + weights[3] * (penetration + below)
+    return energies
 
 
-def _se3_exp_batch(x: Array) -> tuple[Array, Array]:
-    """(rotations (P,3,3), translations (P,3)) of e^(xi^) for twists (P,6) = (v, w) (Appendix A.3.2,
-    Rodrigues and the SO(3) left Jacobian), with as few array operations as possible."""
-    v, w = x[:, :3], x[:, 3:]
-    th2 = (w * w).sum(axis=1)
-    small = th2 < 1e-8
-    if small.any():
-        th = np.sqrt(np.where(small, 1.0, th2))
-        sin, cos = np.sin(th), np.cos(th)
-        a = np.where(small, 1.0 - th2 / 6.0, sin / th)
-        b = np.where(small, 0.5 - th2 / 24.0, (1.0 - cos) / (th * th))
-        c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - sin) / (th * th * th))
-    else:  # the same formulas without the small-angle series
+@njit(cache=True)
+def _se3_exp_into(twist: Array, rot: Array, trans: Array) -> None:
+    """rot (3,3), trans (3,) <- e^(xi^) of the twist (v, w) (Appendix A.3.2: Rodrigues and the SO(3)
+    left Jacobian; series below |w| = 1e-4)."""
+    v0, v1, v2, w0, w1, w2 = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    if th2 < 1e-8:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+        c = 1.0 / 6.0 - th2 / 120.0
+    else:
         th = np.sqrt(th2)
         sin = np.sin(th)
         a = sin / th
         b = (1.0 - np.cos(th)) / (th * th)
         c = (th - sin) / (th * th * th)
-    k = w @ _HAT  # (P,9)
-    outer = (w[:, :, None] * w[:, None, :]).reshape(-1, 9)  # K^2 = w w^T - |w|^2 I
-    rot = (a[:, None] * k + b[:, None] * outer + (1.0 - b * th2)[:, None] * _EYE9).reshape(-1, 3, 3)
-    cross = (k.reshape(-1, 3, 3) @ v[:, :, None])[:, :, 0]
-    wv = (w * v).sum(axis=1)
-    trans = v + b[:, None] * cross + c[:, None] * (w * wv[:, None] - th2[:, None] * v)
-    return rot, trans
+    # R = I + a K + b K^2 with K^2 = w w^T - |w|^2 I.
+    diag = 1.0 - b * th2
+    rot[0, 0] = diag + b * w0 * w0
+    rot[1, 1] = diag + b * w1 * w1
+    rot[2, 2] = diag + b * w2 * w2
+    rot[0, 1] = -a * w2 + b * w0 * w1
+    rot[1, 0] = a * w2 + b * w1 * w0
+    rot[0, 2] = a * w1 + b * w0 * w2
+    rot[2, 0] = -a * w1 + b * w2 * w0
+    rot[1, 2] = -a * w0 + b * w1 * w2
+    rot[2, 1] = a * w0 + b * w2 * w1
+    # t = J v = v + b (w x v) + c (w (w . v) - |w|^2 v).
+    wv = w0 * v0 + w1 * v1 + w2 * v2
+    trans[0] = v0 + b * (w1 * v2 - w2 * v1) + c * (w0 * wv - th2 * v0)
+    trans[1] = v1 + b * (w2 * v0 - w0 * v2) + c * (w1 * wv - th2 * v1)
+    trans[2] = v2 + b * (w0 * v1 - w1 * v0) + c * (w2 * wv - th2 * v2)
 
 
 @dataclass

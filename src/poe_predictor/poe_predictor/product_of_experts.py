@@ -19,6 +19,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
+from numba import njit
 
 from poe_predictor import representation as rep
 from poe_predictor.differential_evolution import differential_evolution
@@ -33,6 +34,7 @@ from poe_predictor.experts import (
 )
 from poe_predictor.kde import ConditionalKDE
 from poe_predictor.prediction import Prediction, check_shape_kind, validate_push_request
+from poe_predictor.reductions import max8, sum8
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
@@ -45,8 +47,8 @@ class ProductDensity:
 
     Term k is a Gaussian mixture sum_i w_ki N(M_k xi; Z_ki, diag(h_k^2)). With A_k = diag(1/h_k) M_k
     every term's exponent is linear in xi apart from ||A_k xi||^2, so a batch of candidates costs
-    two matrix products and one segmented log-sum-exp over the kernel table (terms side by side,
-    each with its own number of neighbours).
+    one product with the kernel table and one segmented log-sum-exp over it (terms side by side,
+    each with its own number of neighbours), in two compiled kernels around numpy's exponential.
     """
 
     def __init__(self, terms: list[ExpertTerm]) -> None:
@@ -66,27 +68,23 @@ class ProductDensity:
         self.k = k
         self.a_flat = a.reshape(k * 6, 6)
         self.u_flat = np.concatenate(u)  # (N, 6)
+        self.u_flat_t = np.ascontiguousarray(self.u_flat.T)  # (6, N)
         self.c = np.concatenate(c)  # (N,)
-        # [xi, 1] @ linear_table = xi . u_ki + c_ki, and [A_1 xi, ..., A_K xi] = xi @ a_flat_t.
-        self.linear_table = np.vstack([self.u_flat.T, self.c[None]])  # (7, N)
-        self.a_flat_t = np.ascontiguousarray(self.a_flat.T)
         self.q_sum = np.einsum("kji,kjl->il", a, a)
         self.q_sum_inv = np.linalg.inv(self.q_sum)
 
     def _segments(self, xi: Array) -> tuple[Array, Array, Array]:
-        """(exp(table - per-term max) (P,N), per-term max (P,K), per-term sum of exp (P,K)).
+        """(exp(linear - per-term max) (P,N), per-term max - ||A_k xi||^2 / 2 (P,K), per-term sum
+        of the exponentials (P,K)).
 
-        The table is xi . u_ki + c_ki - ||A_k xi||^2 / 2; the last part is the same for all kernels
-        of term k, so it is left out of the exponentials and added to the per-term maxima only."""
-        xi = np.atleast_2d(xi)
-        p = len(xi)
-        linear = np.hstack([xi, np.ones((p, 1))]) @ self.linear_table  # (P,N)
-        mx = np.maximum.reduceat(linear, self.starts, axis=1)
-        linear -= np.repeat(mx, self.sizes, axis=1)
-        e = np.exp(linear, out=linear)
-        projected = xi @ self.a_flat_t
-        q = (projected * projected).reshape(p, self.k, 6).sum(-1)
-        return e, mx - 0.5 * q, np.add.reduceat(e, self.starts, axis=1)
+        The table is linear - ||A_k xi||^2 / 2 with linear = xi . u_ki + c_ki; the last part is the
+        same for all kernels of term k, so it is left out of the exponentials and added to the
+        per-term maxima only. Loops compiled by numba, the exponentials by numpy (vectorised)."""
+        xi = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
+        shifted, offsets = _shifted_exponents(xi, self.u_flat_t, self.c, self.starts, self.sizes)
+        e = np.exp(shifted, out=shifted)
+        total = _segment_sums_and_quadratic(e, xi, self.a_flat, self.starts, self.sizes, offsets)
+        return e, offsets, total
 
     def term_log_densities(self, xi: Array) -> Array:
         """(P, K) log density of each term."""
@@ -120,6 +118,48 @@ class ProductDensity:
                 z = term.conditional.sample(int(n), rng)
                 out.append(np.linalg.solve(term.motion_map, z.T).T)
         return np.vstack(out)
+
+
+@njit(cache=True)
+def _shifted_exponents(xi: Array, u_t: Array, c: Array, starts: Array, sizes: Array) -> tuple[Array, Array]:
+    """(linear = xi . u_ki + c_ki minus its maximum over term k's kernels (P,N), those maxima (P,K)):
+    the Gaussian exponents of Eq. 5.24 for the log-sum-exp of each term of Eq. 5.12."""
+    p_count, n = len(xi), len(c)
+    shifted = np.empty((p_count, n))
+    maxima = np.empty((p_count, len(starts)))
+    u0, u1, u2, u3, u4, u5 = u_t[0], u_t[1], u_t[2], u_t[3], u_t[4], u_t[5]
+    for p in range(p_count):
+        row = shifted[p]
+        x0, x1, x2, x3, x4, x5 = xi[p, 0], xi[p, 1], xi[p, 2], xi[p, 3], xi[p, 4], xi[p, 5]
+        for i in range(n):
+            row[i] = c[i] + x0 * u0[i] + x1 * u1[i] + x2 * u2[i] + x3 * u3[i] + x4 * u4[i] + x5 * u5[i]
+        for k in range(len(starts)):
+            segment = row[starts[k] : starts[k] + sizes[k]]
+            mx = max8(segment)
+            for i in range(len(segment)):
+                segment[i] -= mx
+            maxima[p, k] = mx
+    return shifted, maxima
+
+
+@njit(cache=True)
+def _segment_sums_and_quadratic(
+    e: Array, xi: Array, a_flat: Array, starts: Array, sizes: Array, maxima: Array
+) -> Array:
+    """Per-term sums of e (P,K); subtracts ||A_k xi||^2 / 2 from the per-term maxima (P,K) in place."""
+    p_count, k_count = len(xi), len(starts)
+    total = np.empty((p_count, k_count))
+    for p in range(p_count):
+        for k in range(k_count):
+            total[p, k] = sum8(e[p, starts[k] : starts[k] + sizes[k]])
+            q = 0.0
+            for r in range(6 * k, 6 * k + 6):
+                projected = 0.0
+                for j in range(6):
+                    projected += a_flat[r, j] * xi[p, j]
+                q += projected * projected
+            maxima[p, k] -= 0.5 * q
+    return total
 
 
 class PoEPredictor:

@@ -240,6 +240,28 @@ def test_product_rejects_a_motion_one_expert_forbids():
     assert alone[1] == pytest.approx(alone[0], abs=1e-6)
 
 
+def test_product_density_is_the_sum_of_its_terms_mixture_densities():
+    # Eq. 5.12 from the compiled segmented log-sum-exp equals each term's mixture (Eq. 5.24) at M_k xi.
+    rng = np.random.default_rng(11)
+    terms = []
+    for size in (1, 7, 8, 13, 50):  # segment lengths around the kernels' eight partial sums
+        weights = rng.random(size)
+        conditional = WeightedSamples(
+            rng.normal(size=(size, 6)) * 0.01, weights / weights.sum(), rng.uniform(0.002, 0.01, 6)
+        )
+        motion_map = rb.adjoint(rb.make_transform(rb.so3_exp(rng.normal(size=3)), rng.normal(size=3) * 0.05))
+        terms.append(ExpertTerm(motion_map, conditional))
+    product = ProductDensity(terms)
+    xi = rng.normal(size=(30, 6)) * 0.01
+    xi[0] = 0.0
+    xi[1] = 0.5  # far from every kernel: log densities near -1e5, still finite
+    expected = np.stack([t.conditional.log_density(xi @ t.motion_map.T) for t in terms], axis=1)
+    assert expected.min() < -1e4
+    np.testing.assert_allclose(product.term_log_densities(xi), expected, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(product.log_density(xi), expected.sum(axis=1), rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(product.log_density(xi[3]), product.log_density(xi)[3:4], rtol=1e-14)
+
+
 def test_differential_evolution_minimises_and_is_seeded():
     def rosenbrock(x):
         return (1 - x[:, 0]) ** 2 + 100 * (x[:, 1] - x[:, 0] ** 2) ** 2
@@ -250,6 +272,23 @@ def test_differential_evolution_minimises_and_is_seeded():
     assert np.allclose(r1.x, [1.0, 1.0], atol=0.02)
     assert np.array_equal(r1.x, r2.x)
     assert np.all((r1.population >= lo) & (r1.population <= hi))
+    # Seeds and their given fitness are used, not modified (the population is updated in place).
+    seeds = np.array([[1.0, 1.0], [3.0, -3.0], [0.0, 0.0], [-1.0, 1.5]])
+    given = rosenbrock(np.clip(seeds, lo, hi))
+    originals = seeds.copy(), given.copy()
+    r3 = differential_evolution(
+        rosenbrock,
+        lo,
+        hi,
+        np.random.default_rng(9),
+        population_size=4,
+        generations=5,
+        initial_population=seeds,
+        initial_fitness=given,
+    )
+    assert r3.fun == 0.0 and np.array_equal(r3.x, [1.0, 1.0])
+    assert np.any(r3.fitness < originals[1])  # members were replaced
+    assert np.array_equal(seeds, originals[0]) and np.array_equal(given, originals[1])
 
 
 def test_mean_shift_does_not_decrease_the_product():
