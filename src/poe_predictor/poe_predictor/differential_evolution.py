@@ -61,9 +61,10 @@ def differential_evolution(
         pop = np.vstack([pop, rng.uniform(lower, upper, (size - len(pop), n))])
     if initial_fitness is not None and len(initial_fitness) == len(pop):
         fit = np.array(initial_fitness, float)  # copies: updated in place below
+        evaluations = 0  # the given fitness was not evaluated here
     else:
         fit = np.array(objective(pop), float)
-    evaluations = len(pop)
+        evaluations = len(pop)
     p = len(pop)
     g = int(generations)
     columns = np.arange(n)

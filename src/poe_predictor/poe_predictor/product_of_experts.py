@@ -58,7 +58,6 @@ class ProductDensity:
         sizes = np.array([len(t.conditional.weights) for t in terms])
         self.sizes = sizes
         self.starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        self.column_term = np.repeat(np.arange(k), sizes)
         u, c = [], []
         for i, t in enumerate(terms):
             cond = t.conditional

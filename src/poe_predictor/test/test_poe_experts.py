@@ -272,6 +272,7 @@ def test_differential_evolution_minimises_and_is_seeded():
     assert np.allclose(r1.x, [1.0, 1.0], atol=0.02)
     assert np.array_equal(r1.x, r2.x)
     assert np.all((r1.population >= lo) & (r1.population <= hi))
+    assert r1.evaluations == 30 + 30 * 300  # the initial population, then one per member and generation
     # Seeds and their given fitness are used, not modified (the population is updated in place).
     seeds = np.array([[1.0, 1.0], [3.0, -3.0], [0.0, 0.0], [-1.0, 1.5]])
     given = rosenbrock(np.clip(seeds, lo, hi))
@@ -287,6 +288,7 @@ def test_differential_evolution_minimises_and_is_seeded():
         initial_fitness=given,
     )
     assert r3.fun == 0.0 and np.array_equal(r3.x, [1.0, 1.0])
+    assert r3.evaluations == 4 * 5  # the given fitness is not counted as evaluated
     assert np.any(r3.fitness < originals[1])  # members were replaced
     assert np.array_equal(seeds, originals[0]) and np.array_equal(given, originals[1])
 
