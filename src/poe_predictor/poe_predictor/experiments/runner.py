@@ -135,6 +135,7 @@ class UnitStore:
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
         self._clock: tuple[int, float, float] | None = None  # (experiment, earlier wall, start)
+        self._recorded: dict[int, float] = {}  # walls.json as last written
 
     def walls(self) -> dict[int, float]:
         """Accumulated wall seconds per experiment ({} when none recorded or the file is unreadable)."""
@@ -145,7 +146,8 @@ class UnitStore:
             return {}
 
     def begin(self, experiment: int) -> None:
-        self._clock = (experiment, self.walls().get(experiment, 0.0), time.perf_counter())
+        self._recorded = self.walls()  # read once: only this invocation writes it from now on
+        self._clock = (experiment, self._recorded.get(experiment, 0.0), time.perf_counter())
 
     def finish(self) -> float:
         """Record and return the running experiment's accumulated wall (s)."""
@@ -158,8 +160,8 @@ class UnitStore:
             return 0.0
         experiment, earlier, start = self._clock
         wall = earlier + time.perf_counter() - start
-        walls = self.walls() | {experiment: wall}
-        self._write(self.directory / "walls.json", json.dumps({str(k): v for k, v in sorted(walls.items())}))
+        self._recorded[experiment] = wall
+        self._write(self.directory / "walls.json", json.dumps({str(k): v for k, v in sorted(self._recorded.items())}))
         return wall
 
     def _write(self, path: Path, text: str) -> None:
