@@ -186,19 +186,42 @@ class GlobalParamExpert(Expert):
         return y, _identity_maps(len(b))
 
 
+LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "normal": (2,)}  # twist (v, omega) dims a local expert models
+
+
 class LocalExpert(Expert):
     """Eq. 5.7: Y = (gap of T^{A^l,B^l} (Eq. 5.9), finger translation in A^l (Eq. 5.8a)) (4-D);
-    Z = twist of the object patch B^l (Eq. 5.8b)."""
+    Z = twist of the object patch B^l (Eq. 5.8b).
+
+    motion "full" models the patch's whole twist (the thesis); "normal" only its translation
+    along the contact normal (z of B^l), the one part of the motion a contact patch decides (the
+    object cannot pass through the finger, and moves with it while pushed). Deviation from the
+    thesis: the other five dimensions are marginalised out (their rows of the motion map are
+    zero, so every kernel is flat in them), because the patch's rotation and its slip depend on
+    where the contact is relative to the centre of mass and the support, which the local inputs
+    do not see: learned from front pushes, the full twist pulled back pushes' topples upright.
+    On independent tuning pools (seed 11, 40 trials each, 1000 training trials) "normal" moved
+    poe's E_av from 0.277 to 0.254 on back pushes (Exp. 3), 0.456 to 0.419 on varied polyflaps
+    (Exp. 4), 0.301 to 0.317 on the box (Exp. 5), 0.137 to 0.140 on mixed pushes (Exp. 1).
+    """
 
     name = "local"
+
+    def __init__(self, kde: ConditionalKDE | None = None, motion: str = "full") -> None:
+        super().__init__(kde)
+        if motion not in LOCAL_MOTIONS:
+            raise ValueError(f"motion: expected one of {sorted(LOCAL_MOTIONS)}, got {motion!r}")
+        self.motion = motion
 
     def features(self, shape, b, a, a1):
         lf = rep.local_frames(shape, a, a1, b)
         rot_al_t = np.swapaxes(lf.a_l[:, :3, :3], -1, -2)
         motion = (rot_al_t @ (a1[:, :3, 3] - a[:, :3, 3])[..., None])[..., 0]
         y = np.concatenate([lf.gap[:, None], motion], axis=-1)[:, None]
-        maps = rep.motion_map(lf.b_l_in_b)[:, None]
-        return y, maps
+        maps = rep.motion_map(lf.b_l_in_b)
+        unmodelled = [i for i in range(6) if i not in LOCAL_MOTIONS[self.motion]]
+        maps[:, unmodelled, :] = 0.0  # marginalised: z = 0 there for every sample and candidate
+        return y, maps[:, None]
 
 
 class ShapeExpert(Expert):

@@ -70,7 +70,9 @@ class ProductDensity:
         self.u_flat_t = np.ascontiguousarray(self.u_flat.T)  # (6, N)
         self.c = np.concatenate(c)  # (N,)
         self.q_sum = np.einsum("kji,kjl->il", a, a)
-        self.q_sum_inv = np.linalg.inv(self.q_sum)
+        # Marginal terms (rows of zeros) alone leave directions unconstrained: least-norm there.
+        full_rank = np.linalg.matrix_rank(self.q_sum) == 6
+        self.q_sum_inv = np.linalg.inv(self.q_sum) if full_rank else np.linalg.pinv(self.q_sum)
 
     def _segments(self, xi: Array) -> tuple[Array, Array, Array]:
         """(exp(linear - per-term max) (P,N), per-term max - ||A_k xi||^2 / 2 (P,K), per-term sum
@@ -115,7 +117,10 @@ class ProductDensity:
         for n, term in zip(per, self.terms):
             if n:
                 z = term.conditional.sample(int(n), rng)
-                out.append(np.linalg.solve(term.motion_map, z.T).T)
+                if np.linalg.matrix_rank(term.motion_map) == 6:
+                    out.append(np.linalg.solve(term.motion_map, z.T).T)
+                else:  # a marginal term: the least-norm motion with the sampled modelled part
+                    out.append(np.linalg.lstsq(term.motion_map, z.T, rcond=None)[0].T)
         return np.vstack(out)
 
 
@@ -180,7 +185,9 @@ class PoEPredictor:
     at bandwidth_scale 1.0 / 0.4 / 0.2 / 0.1 / 0.07 (the simulated pushes are deterministic, so a
     narrow, almost nearest-neighbour kernel wins); with it, local_bandwidth_scale 1.0 (E_av 0.176)
     beat 0.3 and 3.0, and shape_bandwidth_scale 12 beat 4. Separate scales per expert are a
-    deviation from the thesis' one hand-tuned scale; local_max_neighbours and
+    deviation from the thesis' one hand-tuned scale; local_motion ("normal" or "full", see
+    experts.LocalExpert: which part of the contact patch's motion the local expert models;
+    "normal", a deviation, chosen on independent tuning pools); local_max_neighbours and
     shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
@@ -203,6 +210,7 @@ class PoEPredictor:
         refine_members: int = 4,
         rest_fraction: float = 0.2,
         local_bandwidth_scale: float = 1.0,
+        local_motion: str = "normal",
         shape_bandwidth_scale: float = 12.0,
         local_max_neighbours: int | None = 256,
         shape_max_neighbours: int | None = None,
@@ -223,6 +231,7 @@ class PoEPredictor:
         self.refine_members = refine_members
         self.rest_fraction = rest_fraction
         self.local_bandwidth_scale = local_bandwidth_scale
+        self.local_motion = local_motion
         self.shape_bandwidth_scale = shape_bandwidth_scale
         self.local_max_neighbours = local_max_neighbours
         self.shape_max_neighbours = shape_max_neighbours
@@ -246,6 +255,7 @@ class PoEPredictor:
         "refine_members",
         "rest_fraction",
         "local_bandwidth_scale",
+        "local_motion",
         "shape_bandwidth_scale",
         "local_max_neighbours",
         "shape_max_neighbours",
@@ -282,6 +292,7 @@ class PoEPredictor:
                     expert.kde.max_neighbours = self.shape_max_neighbours
             elif isinstance(expert, LocalExpert):
                 expert.kde.bandwidth_scale = self.local_bandwidth_scale
+                expert.motion = self.local_motion
                 if self.local_max_neighbours is not None:
                     expert.kde.max_neighbours = self.local_max_neighbours
         return experts

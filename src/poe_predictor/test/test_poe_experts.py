@@ -307,3 +307,33 @@ def test_mean_shift_does_not_decrease_the_product():
     before = product.log_density(x)
     after = product.log_density(product.mean_shift(x, 3))
     assert np.all(after >= before - 1e-9)
+
+
+def test_normal_local_expert_is_flat_off_the_normal_and_keeps_impenetrability(pushes, held_out):
+    # motion="normal" models only the patch's translation along the contact normal: moving a
+    # candidate along the other five patch dimensions leaves its density unchanged, while the
+    # normal velocity still follows the finger's push.
+    expert = _fit_expert(LocalExpert(ConditionalKDE(bandwidth_scale=1.0), motion="normal"), pushes)
+    rng = np.random.default_rng(6)
+    steps = _moving_contact_steps(held_out, 12)
+    hits = 0
+    for shape, b, a, a1, true_twist in steps:
+        context = StepContext(shape, b, a, a1)
+        (term,) = expert.prepare(context)
+        m_full = rep.motion_map(context.local().b_l_in_b)
+        assert np.allclose(term.motion_map[2], m_full[2]) and np.allclose(np.delete(term.motion_map, 2, 0), 0.0)
+        off_normal = np.linalg.solve(m_full, np.array([0.002, -0.001, 0.0, 0.03, -0.02, 0.01]))
+        assert expert.log_density((true_twist + off_normal)[None], context)[0] == pytest.approx(
+            expert.log_density(true_twist[None], context)[0], abs=1e-9
+        )
+        along_normal = np.linalg.solve(m_full, np.array([0.0, 0.0, 0.004, 0.0, 0.0, 0.0]))
+        assert expert.log_density((true_twist + along_normal)[None], context)[0] < expert.log_density(
+            true_twist[None], context
+        )[0]
+        product = ProductDensity([term])  # a marginal term alone: sampling and mean shift still work
+        peak = product.mean_shift(product.sample(32, rng), 20)
+        peak = peak[np.argmax(product.log_density(peak))]
+        hits += abs((m_full @ peak)[2] - (m_full @ true_twist)[2]) < 0.5 * abs((m_full @ true_twist)[2]) + 2e-4
+    assert hits >= 0.75 * len(steps)
+    with pytest.raises(ValueError, match="motion"):
+        LocalExpert(motion="tangent")
