@@ -327,9 +327,10 @@ def test_normal_local_expert_is_flat_off_the_normal_and_keeps_impenetrability(pu
             expert.log_density(true_twist[None], context)[0], abs=1e-9
         )
         along_normal = np.linalg.solve(m_full, np.array([0.0, 0.0, 0.004, 0.0, 0.0, 0.0]))
-        assert expert.log_density((true_twist + along_normal)[None], context)[0] < expert.log_density(
-            true_twist[None], context
-        )[0]
+        assert (
+            expert.log_density((true_twist + along_normal)[None], context)[0]
+            < expert.log_density(true_twist[None], context)[0]
+        )
         product = ProductDensity([term])  # a marginal term alone: sampling and mean shift still work
         peak = product.mean_shift(product.sample(32, rng), 20)
         peak = peak[np.argmax(product.log_density(peak))]
