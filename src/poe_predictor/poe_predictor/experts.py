@@ -186,23 +186,23 @@ class GlobalParamExpert(Expert):
         return y, _identity_maps(len(b))
 
 
-LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "normal": (2,)}  # twist (v, omega) dims a local expert models
+# Twist (v, omega) dimensions of the contact patch's motion that a local expert models.
+LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "translation": (0, 1, 2), "normal": (2,)}
 
 
 class LocalExpert(Expert):
     """Eq. 5.7: Y = (gap of T^{A^l,B^l} (Eq. 5.9), finger translation in A^l (Eq. 5.8a)) (4-D);
     Z = twist of the object patch B^l (Eq. 5.8b).
 
-    motion "full" models the patch's whole twist (the thesis); "normal" only its translation
-    along the contact normal (z of B^l), the one part of the motion a contact patch decides (the
-    object cannot pass through the finger, and moves with it while pushed). Deviation from the
-    thesis: the other five dimensions are marginalised out (their rows of the motion map are
-    zero, so every kernel is flat in them), because the patch's rotation and its slip depend on
-    where the contact is relative to the centre of mass and the support, which the local inputs
-    do not see: learned from front pushes, the full twist pulled back pushes' topples upright.
-    On independent tuning pools (seed 11, 40 trials each, 1000 training trials) "normal" moved
-    poe's E_av from 0.277 to 0.254 on back pushes (Exp. 3), 0.456 to 0.419 on varied polyflaps
-    (Exp. 4), 0.301 to 0.317 on the box (Exp. 5), 0.137 to 0.140 on mixed pushes (Exp. 1).
+    motion: which part of the patch's twist the expert models. "full" (the default) is the
+    thesis. "translation" and "normal" (the translation along the contact normal only) are
+    deviations that marginalise the other dimensions exactly (their rows of the motion map are
+    zero, so every kernel is flat in them): the patch's rotation depends on where the contact is
+    relative to the centre of mass and the support, which the local inputs do not see. Measured
+    (session 5, results/README.md): on back pushes the full twist learned from front pushes turned
+    correctly predicted topples upright, and "normal" fixed that, but over a full run of all
+    experiments it was better in Exps. 4 and 6 and worse in 2, 5 and 7, so the thesis' full twist
+    stays the default.
     """
 
     name = "local"

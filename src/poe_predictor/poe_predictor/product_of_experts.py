@@ -185,9 +185,9 @@ class PoEPredictor:
     at bandwidth_scale 1.0 / 0.4 / 0.2 / 0.1 / 0.07 (the simulated pushes are deterministic, so a
     narrow, almost nearest-neighbour kernel wins); with it, local_bandwidth_scale 1.0 (E_av 0.176)
     beat 0.3 and 3.0, and shape_bandwidth_scale 12 beat 4. Separate scales per expert are a
-    deviation from the thesis' one hand-tuned scale; local_motion ("normal" or "full", see
-    experts.LocalExpert: which part of the contact patch's motion the local expert models;
-    "normal", a deviation, chosen on independent tuning pools); local_max_neighbours and
+    deviation from the thesis' one hand-tuned scale; local_motion ("full", the thesis and
+    default, "translation" or "normal": which part of the contact patch's motion the local
+    expert models; see experts.LocalExpert); local_max_neighbours and
     shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
@@ -210,7 +210,7 @@ class PoEPredictor:
         refine_members: int = 4,
         rest_fraction: float = 0.2,
         local_bandwidth_scale: float = 1.0,
-        local_motion: str = "normal",
+        local_motion: str = "full",
         shape_bandwidth_scale: float = 12.0,
         local_max_neighbours: int | None = 256,
         shape_max_neighbours: int | None = None,
