@@ -6,6 +6,7 @@ import pytest
 from poe_predictor import representation as rep
 from poe_predictor.differential_evolution import differential_evolution
 from poe_predictor.experts import (
+    LOCAL_MOTIONS,
     ExpertTerm,
     GlobalContactExpert,
     GlobalExpert,
@@ -309,11 +310,14 @@ def test_mean_shift_does_not_decrease_the_product():
     assert np.all(after >= before - 1e-9)
 
 
-def test_normal_local_expert_is_flat_off_the_normal_and_keeps_impenetrability(pushes, held_out):
-    # motion="normal" models only the patch's translation along the contact normal: moving a
-    # candidate along the other five patch dimensions leaves its density unchanged, while the
-    # normal velocity still follows the finger's push.
-    expert = _fit_expert(LocalExpert(ConditionalKDE(bandwidth_scale=1.0), motion="normal"), pushes)
+@pytest.mark.parametrize("motion", ["normal", "translation"])
+def test_marginal_local_expert_is_flat_off_its_dims_and_keeps_impenetrability(motion, pushes, held_out):
+    # A local expert modelling only some patch dimensions (the normal translation, or the
+    # translation): moving a candidate along the other patch dimensions leaves its density
+    # unchanged, while the normal velocity still follows the finger's push.
+    modelled = list(LOCAL_MOTIONS[motion])
+    others = [i for i in range(6) if i not in modelled]
+    expert = _fit_expert(LocalExpert(ConditionalKDE(bandwidth_scale=1.0), motion=motion), pushes)
     rng = np.random.default_rng(6)
     steps = _moving_contact_steps(held_out, 12)
     hits = 0
@@ -321,9 +325,10 @@ def test_normal_local_expert_is_flat_off_the_normal_and_keeps_impenetrability(pu
         context = StepContext(shape, b, a, a1)
         (term,) = expert.prepare(context)
         m_full = rep.motion_map(context.local().b_l_in_b)
-        assert np.allclose(term.motion_map[2], m_full[2]) and np.allclose(np.delete(term.motion_map, 2, 0), 0.0)
-        off_normal = np.linalg.solve(m_full, np.array([0.002, -0.001, 0.0, 0.03, -0.02, 0.01]))
-        assert expert.log_density((true_twist + off_normal)[None], context)[0] == pytest.approx(
+        assert np.allclose(term.motion_map[modelled], m_full[modelled]) and np.allclose(term.motion_map[others], 0.0)
+        patch_step = np.array([0.002, -0.001, 0.004, 0.03, -0.02, 0.01])
+        off = np.linalg.solve(m_full, np.where(np.isin(np.arange(6), others), patch_step, 0.0))
+        assert expert.log_density((true_twist + off)[None], context)[0] == pytest.approx(
             expert.log_density(true_twist[None], context)[0], abs=1e-9
         )
         along_normal = np.linalg.solve(m_full, np.array([0.0, 0.0, 0.004, 0.0, 0.0, 0.0]))
