@@ -101,7 +101,11 @@ class ConditionalKDE:
 
     Hyper-parameters: bandwidth_scale (the one scale of Sec. 5.4.1.2), d_max (squared
     Mahalanobis radius), max_neighbours, min_neighbours; min_bandwidth_y/z floor the
-    rule-of-thumb bandwidths of dimensions without spread.
+    rule-of-thumb bandwidths of dimensions without spread; extrapolation_widening and
+    widening_threshold: when fewer than min_neighbours samples lie within d_max, the kernels are
+    widened by the ratio of the nearest sample's distance to sqrt(d_max), if that ratio exceeds
+    widening_threshold (1.0: always; a deviation from the thesis, which does not say what its
+    experts do far from their samples).
     """
 
     def __init__(
@@ -113,6 +117,7 @@ class ConditionalKDE:
         min_bandwidth_y: Array | float = 1e-4,
         min_bandwidth_z: Array | float = 1e-4,
         extrapolation_widening: bool = True,
+        widening_threshold: float = 1.0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
         self.d_max = d_max
@@ -121,6 +126,7 @@ class ConditionalKDE:
         self.min_bandwidth_y = min_bandwidth_y
         self.min_bandwidth_z = min_bandwidth_z
         self.extrapolation_widening = extrapolation_widening
+        self.widening_threshold = widening_threshold
 
     def fit(self, y: Array, z: Array, bandwidths: Array | None = None) -> ConditionalKDE:
         """Store the samples (N, K) and (N, L); bandwidths (K+L,) given or from the rule of thumb."""
@@ -172,7 +178,9 @@ class ConditionalKDE:
         h_z = self.h_z_
         if extrapolated and self.extrapolation_widening:
             # Far from every sample the expert knows less: widen its kernels by the distance ratio.
-            h_z = h_z * max(1.0, float(dist.min()) / np.sqrt(self.d_max))
+            ratio = float(dist.min()) / np.sqrt(self.d_max)
+            if ratio > self.widening_threshold:
+                h_z = h_z * max(1.0, ratio)
         return WeightedSamples(self.z_[idx], w / w.sum(), h_z, extrapolated)
 
     # State for model files.
@@ -195,4 +203,5 @@ class ConditionalKDE:
             "max_neighbours": self.max_neighbours,
             "min_neighbours": self.min_neighbours,
             "extrapolation_widening": self.extrapolation_widening,
+            "widening_threshold": self.widening_threshold,
         }

@@ -172,8 +172,10 @@ class PoEPredictor:
     Hyper-parameters: bandwidth_scale (the one KDE scale of Sec. 5.4.1.2, of the global
     expert), local_bandwidth_scale and shape_bandwidth_scale (the same for the local and the
     shape experts: each KDE learner has its own scale; see below), d_max, max_neighbours,
-    min_neighbours (Eqs. 5.21-5.23); population, generations, de_factor, de_crossover (Appendix
-    C.1); mean_shift_steps, refine_members (refinement of the best DE members); rest_fraction
+    min_neighbours (Eqs. 5.21-5.23); widening_threshold (kde.ConditionalKDE: extrapolated
+    conditionals are widened only beyond this distance ratio); population, generations,
+    de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
+    best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
     at rest those would dominate the shape experts and the product would predict no motion);
     the local and shape experts know only part of the motion (impenetrability at the patch,
@@ -202,6 +204,7 @@ class PoEPredictor:
         d_max: float = 16.0,
         max_neighbours: int = 48,
         min_neighbours: int = 4,
+        widening_threshold: float = 1.0,
         population: int = 24,
         generations: int = 12,
         de_factor: float = 0.5,
@@ -223,6 +226,7 @@ class PoEPredictor:
         self.d_max = d_max
         self.max_neighbours = max_neighbours
         self.min_neighbours = min_neighbours
+        self.widening_threshold = widening_threshold
         self.population = population
         self.generations = generations
         self.de_factor = de_factor
@@ -247,6 +251,7 @@ class PoEPredictor:
         "d_max",
         "max_neighbours",
         "min_neighbours",
+        "widening_threshold",
         "population",
         "generations",
         "de_factor",
@@ -281,6 +286,7 @@ class PoEPredictor:
             "d_max": self.d_max,
             "max_neighbours": self.max_neighbours,
             "min_neighbours": self.min_neighbours,
+            "widening_threshold": self.widening_threshold,
         }
 
     def _make_experts(self) -> list[Expert]:

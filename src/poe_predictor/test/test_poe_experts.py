@@ -73,6 +73,24 @@ def test_conditional_density_integrates_to_one_and_follows_y():
     assert np.all(np.abs(cond.z[:, 0]) < 0.6)
 
 
+def test_extrapolated_conditionals_widen_by_the_distance_ratio_above_the_threshold():
+    # Y in [0, 1]: far outside, fewer than min_neighbours samples are within d_max, and the kernels
+    # widen by (distance of the nearest sample) / sqrt(d_max), unless that is below the threshold.
+    rng = np.random.default_rng(8)
+    y = rng.uniform(0, 1, size=(500, 1))
+    z = y + rng.normal(scale=0.01, size=(500, 1))
+    kde = ConditionalKDE(bandwidth_scale=0.5, d_max=4.0).fit(y, z)
+    near = kde.condition(np.array([0.5]))
+    assert not near.extrapolated and np.allclose(near.bandwidths, kde.h_z_)
+    y_far = 1.0 + 20.0 * kde.h_y_[0]  # ~20 bandwidths beyond the last sample: ratio ~10
+    ratio = (y_far - y.max()) / kde.h_y_[0] / np.sqrt(kde.d_max)
+    far = kde.condition(np.array([y_far]))
+    assert far.extrapolated and far.bandwidths[0] == pytest.approx(kde.h_z_[0] * ratio, rel=1e-9)
+    kde.widening_threshold = 2.0 * ratio
+    assert np.allclose(kde.condition(np.array([y_far])).bandwidths, kde.h_z_)
+    kde.widening_threshold, kde.extrapolation_widening = 0.5 * ratio, False
+    assert np.allclose(kde.condition(np.array([y_far])).bandwidths, kde.h_z_)
+
 def test_weighted_samples_sampling_matches_density():
     rng = np.random.default_rng(3)
     ws = WeightedSamples(np.array([[0.0], [1.0]]), np.array([0.25, 0.75]), np.array([0.1]))
