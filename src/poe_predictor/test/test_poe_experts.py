@@ -91,6 +91,7 @@ def test_extrapolated_conditionals_widen_by_the_distance_ratio_above_the_thresho
     kde.widening_threshold, kde.extrapolation_widening = 0.5 * ratio, False
     assert np.allclose(kde.condition(np.array([y_far])).bandwidths, kde.h_z_)
 
+
 def test_weighted_samples_sampling_matches_density():
     rng = np.random.default_rng(3)
     ws = WeightedSamples(np.array([[0.0], [1.0]]), np.array([0.25, 0.75]), np.array([0.1]))
