@@ -209,9 +209,18 @@ class LocalExpert(Expert):
 
     def __init__(self, kde: ConditionalKDE | None = None, motion: str = "full") -> None:
         super().__init__(kde)
-        if motion not in LOCAL_MOTIONS:
-            raise ValueError(f"motion: expected one of {sorted(LOCAL_MOTIONS)}, got {motion!r}")
         self.motion = motion
+
+    @property
+    def motion(self) -> str:
+        return self._motion
+
+    @motion.setter
+    def motion(self, value: str) -> None:  # checked here, so that setting it later is checked too
+        if value not in LOCAL_MOTIONS:
+            raise ValueError(f"motion: expected one of {sorted(LOCAL_MOTIONS)}, got {value!r}")
+        self._motion = value
+        self._unmodelled = [i for i in range(6) if i not in LOCAL_MOTIONS[value]]
 
     def features(self, shape, b, a, a1):
         lf = rep.local_frames(shape, a, a1, b)
@@ -219,8 +228,7 @@ class LocalExpert(Expert):
         motion = (rot_al_t @ (a1[:, :3, 3] - a[:, :3, 3])[..., None])[..., 0]
         y = np.concatenate([lf.gap[:, None], motion], axis=-1)[:, None]
         maps = rep.motion_map(lf.b_l_in_b)
-        unmodelled = [i for i in range(6) if i not in LOCAL_MOTIONS[self.motion]]
-        maps[:, unmodelled, :] = 0.0  # marginalised: z = 0 there for every sample and candidate
+        maps[:, self._unmodelled, :] = 0.0  # marginalised: z = 0 there for every sample and candidate
         return y, maps[:, None]
 
 

@@ -70,9 +70,12 @@ class ProductDensity:
         self.u_flat_t = np.ascontiguousarray(self.u_flat.T)  # (6, N)
         self.c = np.concatenate(c)  # (N,)
         self.q_sum = np.einsum("kji,kjl->il", a, a)
-        # Marginal terms (rows of zeros) alone leave directions unconstrained: least-norm there.
-        full_rank = np.linalg.matrix_rank(self.q_sum) == 6
-        self.q_sum_inv = np.linalg.inv(self.q_sum) if full_rank else np.linalg.pinv(self.q_sum)
+        # One term with an invertible map makes q_sum positive definite; marginal terms (rows of
+        # zeros) alone leave directions unconstrained: least-norm there.
+        if any(_invertible_map(t) for t in terms):
+            self.q_sum_inv = np.linalg.inv(self.q_sum)
+        else:
+            self.q_sum_inv = np.linalg.pinv(self.q_sum)
 
     def _segments(self, xi: Array) -> tuple[Array, Array, Array]:
         """(exp(linear - per-term max) (P,N), per-term max - ||A_k xi||^2 / 2 (P,K), per-term sum
@@ -117,11 +120,16 @@ class ProductDensity:
         for n, term in zip(per, self.terms):
             if n:
                 z = term.conditional.sample(int(n), rng)
-                if np.linalg.matrix_rank(term.motion_map) == 6:
+                if _invertible_map(term):
                     out.append(np.linalg.solve(term.motion_map, z.T).T)
-                else:  # a marginal term: the least-norm motion with the sampled modelled part
+                else:  # a marginal term (zero rows): the least-norm motion with the sampled modelled part
                     out.append(np.linalg.lstsq(term.motion_map, z.T, rcond=None)[0].T)
         return np.vstack(out)
+
+
+def _invertible_map(term: ExpertTerm) -> bool:
+    """A term's motion map is an adjoint (invertible) unless a marginal expert zeroed some rows."""
+    return bool(term.motion_map.any(axis=1).all())
 
 
 @njit(cache=True)

@@ -362,3 +362,5 @@ def test_marginal_local_expert_is_flat_off_its_dims_and_keeps_impenetrability(mo
     assert hits >= 0.75 * len(steps)
     with pytest.raises(ValueError, match="motion"):
         LocalExpert(motion="tangent")
+    with pytest.raises(ValueError, match="motion"):  # also when the predictor sets it
+        PoEPredictor(local_motion="tangent").fit(pushes)
