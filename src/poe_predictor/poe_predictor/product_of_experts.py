@@ -181,7 +181,10 @@ class PoEPredictor:
     expert), local_bandwidth_scale and shape_bandwidth_scale (the same for the local and the
     shape experts: each KDE learner has its own scale; see below), d_max, max_neighbours,
     min_neighbours (Eqs. 5.21-5.23); widening_threshold (kde.ConditionalKDE: extrapolated
-    conditionals are widened only beyond this distance ratio); population, generations,
+    conditionals are widened only beyond this distance ratio; 30 was chosen on independent
+    tuning pools, seed 11, and measured at full size in all nine experiments, results/README.md:
+    Exp. 4 poe 0.457 -> 0.357, Exp. 1 0.176 -> 0.168, the rest within +-0.011; 1.0 widens
+    always, the earlier default); population, generations,
     de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
     best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
@@ -212,7 +215,7 @@ class PoEPredictor:
         d_max: float = 16.0,
         max_neighbours: int = 48,
         min_neighbours: int = 4,
-        widening_threshold: float = 1.0,
+        widening_threshold: float = 30.0,
         population: int = 24,
         generations: int = 12,
         de_factor: float = 0.5,
