@@ -188,11 +188,13 @@ class GlobalParamExpert(Expert):
 
 # Twist (v, omega) dimensions of the contact patch's motion that a local expert models.
 LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "translation": (0, 1, 2), "normal": (2,)}
+# Inputs of a local expert: the patch relation alone (the thesis) or with the lever arm.
+LOCAL_INPUTS = ("patch", "lever")
 
 
 class LocalExpert(Expert):
-    """Eq. 5.7: Y = (gap of T^{A^l,B^l} (Eq. 5.9), finger translation in A^l (Eq. 5.8a)) (4-D);
-    Z = twist of the object patch B^l (Eq. 5.8b).
+    """Eq. 5.7: Y = (gap of T^{A^l,B^l} (Eq. 5.9), finger translation in A^l (Eq. 5.8a)) (4-D;
+    8-D with inputs="lever", see below); Z = twist of the object patch B^l (Eq. 5.8b).
 
     motion: which part of the patch's twist the expert models. "full" (the default) is the
     thesis. "translation" and "normal" (the translation along the contact normal only) are
@@ -203,13 +205,33 @@ class LocalExpert(Expert):
     correctly predicted topples upright, and "normal" fixed that, but over a full run of all
     experiments it was better in Exps. 4 and 6 and worse in 2, 5 and 7, so the thesis' full twist
     stays the default.
+
+    inputs: "patch" is the thesis' Y (the gap and the finger's translation, 4-D); "lever" (the
+    default, a deviation) adds the patch's tilt against gravity (up . normal) and the centre of
+    mass in B^l (8-D), so the expert sees the lever arm of the push about the centre of mass and
+    whether it pushes a wall or a lid, in a frame that still transfers between faces and objects.
+    Measured on independent tuning pools (seed 11, 40 test trials, 1000 training trials; session 6,
+    results/README.md), poe E_av patch -> lever: Exp. 1 0.137 -> 0.139, Exp. 2 0.431 -> 0.422,
+    Exp. 3 0.277 -> 0.256, Exp. 4 0.413 -> 0.412, Exp. 5 (box) 0.295 -> 0.245; held-out trials
+    1000-1039 of the Exp. 6 and 7 pools 0.157 -> 0.150 and 0.216 -> 0.202.
     """
 
     name = "local"
 
-    def __init__(self, kde: ConditionalKDE | None = None, motion: str = "full") -> None:
+    def __init__(self, kde: ConditionalKDE | None = None, motion: str = "full", inputs: str = "lever") -> None:
         super().__init__(kde)
         self.motion = motion
+        self.inputs = inputs
+
+    @property
+    def inputs(self) -> str:
+        return self._inputs
+
+    @inputs.setter
+    def inputs(self, value: str) -> None:
+        if value not in LOCAL_INPUTS:
+            raise ValueError(f"inputs: expected one of {sorted(LOCAL_INPUTS)}, got {value!r}")
+        self._inputs = value
 
     @property
     def motion(self) -> str:
@@ -226,7 +248,13 @@ class LocalExpert(Expert):
         lf = rep.local_frames(shape, a, a1, b)
         rot_al_t = np.swapaxes(lf.a_l[:, :3, :3], -1, -2)
         motion = (rot_al_t @ (a1[:, :3, 3] - a[:, :3, 3])[..., None])[..., 0]
-        y = np.concatenate([lf.gap[:, None], motion], axis=-1)[:, None]
+        parts = [lf.gap[:, None], motion]
+        if self.inputs == "lever":
+            rot_bl_t = np.swapaxes(lf.b_l_in_b[:, :3, :3], -1, -2)
+            up = (rot_bl_t @ np.swapaxes(b[:, :3, :3], -1, -2)[:, :, 2, None])[:, 2, :]  # up . normal
+            com = (rot_bl_t @ (shape.center_of_mass() - lf.b_l_in_b[:, :3, 3])[..., None])[..., 0]
+            parts += [up, com]
+        y = np.concatenate(parts, axis=-1)[:, None]
         maps = rep.motion_map(lf.b_l_in_b)
         maps[:, self._unmodelled, :] = 0.0  # marginalised: z = 0 there for every sample and candidate
         return y, maps[:, None]

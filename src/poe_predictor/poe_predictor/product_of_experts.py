@@ -200,7 +200,9 @@ class PoEPredictor:
     beat 0.3 and 3.0, and shape_bandwidth_scale 12 beat 4. Separate scales per expert are a
     deviation from the thesis' one hand-tuned scale; local_motion ("full", the thesis and
     default, "translation" or "normal": which part of the contact patch's motion the local
-    expert models; see experts.LocalExpert); local_max_neighbours and
+    expert models; see experts.LocalExpert); local_inputs ("lever", the default, or "patch", the
+    thesis: whether the local expert also sees the centre of mass and the tilt of the patch; see
+    experts.LocalExpert); local_max_neighbours and
     shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
@@ -225,6 +227,7 @@ class PoEPredictor:
         rest_fraction: float = 0.2,
         local_bandwidth_scale: float = 1.0,
         local_motion: str = "full",
+        local_inputs: str = "lever",
         shape_bandwidth_scale: float = 12.0,
         local_max_neighbours: int | None = 256,
         shape_max_neighbours: int | None = None,
@@ -247,6 +250,7 @@ class PoEPredictor:
         self.rest_fraction = rest_fraction
         self.local_bandwidth_scale = local_bandwidth_scale
         self.local_motion = local_motion
+        self.local_inputs = local_inputs
         self.shape_bandwidth_scale = shape_bandwidth_scale
         self.local_max_neighbours = local_max_neighbours
         self.shape_max_neighbours = shape_max_neighbours
@@ -272,6 +276,7 @@ class PoEPredictor:
         "rest_fraction",
         "local_bandwidth_scale",
         "local_motion",
+        "local_inputs",
         "shape_bandwidth_scale",
         "local_max_neighbours",
         "shape_max_neighbours",
@@ -310,6 +315,7 @@ class PoEPredictor:
             elif isinstance(expert, LocalExpert):
                 expert.kde.bandwidth_scale = self.local_bandwidth_scale
                 expert.motion = self.local_motion
+                expert.inputs = self.local_inputs
                 if self.local_max_neighbours is not None:
                     expert.kde.max_neighbours = self.local_max_neighbours
         return experts
@@ -532,7 +538,8 @@ class PoEPredictor:
     def from_state(cls, arrays: dict[str, Array], meta: dict) -> PoEPredictor:
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
-        predictor = cls(**meta.get("hyper_parameters", {}))
+        # Files written before local_inputs existed hold local experts of the thesis' inputs.
+        predictor = cls(**{"local_inputs": "patch", **meta.get("hyper_parameters", {})})
         predictor.shape_kind_ = str(meta["shape_kind"])
         predictor.experts_ = predictor._make_experts()
         names = [e["name"] for e in meta.get("experts", [])]

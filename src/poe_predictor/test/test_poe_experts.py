@@ -364,3 +364,32 @@ def test_marginal_local_expert_is_flat_off_its_dims_and_keeps_impenetrability(mo
         LocalExpert(motion="tangent")
     with pytest.raises(ValueError, match="motion"):  # also when the predictor sets it
         PoEPredictor(local_motion="tangent").fit(pushes)
+
+
+def test_lever_local_inputs_add_the_gravity_tilt_and_the_centre_of_mass_in_the_patch_frame():
+    # A finger 1 cm in front of the -y face of a box: the patch normal is -y, horizontal
+    # (up . normal = 0), and the centre of mass lies 5 cm behind the patch (z = -0.05 in B^l).
+    shape = ObjectShape("box", (0.1, 0.1, 0.1), 0.1)
+    b = rb.make_transform(np.eye(3), [0.2, 0.1, 0.05])[None]
+    a = rb.make_transform(np.eye(3), [0.2, 0.1 - 0.05 - 0.015 - 0.01, 0.07])[None]
+    a1 = rb.make_transform(np.eye(3), [0.2, 0.1 - 0.05 - 0.015 - 0.008, 0.07])[None]
+    patch_y, patch_maps = LocalExpert(inputs="patch").features(shape, b, a, a1)
+    lever_y, lever_maps = LocalExpert(inputs="lever").features(shape, b, a, a1)
+    assert patch_y.shape == (1, 1, 4) and lever_y.shape == (1, 1, 8)
+    assert np.allclose(lever_y[..., :4], patch_y) and np.allclose(lever_maps, patch_maps)
+    lf = rep.local_frames(shape, a, a1, b)
+    up_dot_normal, com = lever_y[0, 0, 4], lever_y[0, 0, 5:]
+    assert up_dot_normal == pytest.approx(0.0, abs=1e-12)
+    assert np.allclose(lf.b_l_in_b[0, :3, :3] @ com + lf.b_l_in_b[0, :3, 3], shape.center_of_mass())
+    assert com[2] == pytest.approx(-0.05)  # behind the patch, along the inward normal
+    assert com[0] == pytest.approx(-0.02)  # x of B^l is up: the contact is 2 cm above the centre
+    # Tilted about x: up . normal follows the tilt.
+    tilt = rb.make_transform(rb.so3_exp([0.3, 0.0, 0.0]), [0.2, 0.1, 0.05])[None]
+    finger = tilt[0] @ rb.make_transform(np.eye(3), [0.0, -0.075, 0.02])
+    tilted_y, _ = LocalExpert(inputs="lever").features(shape, tilt, finger[None], finger[None])
+    normal_world = tilt[0, :3, :3] @ np.array([0.0, -1.0, 0.0])
+    assert tilted_y[0, 0, 4] == pytest.approx(normal_world[2])
+    with pytest.raises(ValueError, match="inputs"):
+        LocalExpert(inputs="com")
+    with pytest.raises(ValueError, match="inputs"):
+        PoEPredictor(local_inputs="com").fit(generate_pushes(2, seed=1))
