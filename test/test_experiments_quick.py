@@ -113,7 +113,13 @@ def test_an_interrupted_run_resumes_from_its_stored_units(tmp_path, capsys):
         store.save(unit, runner.run_unit(unit))
     store.path(units[0]).write_text('{"experiment": 1, "per_')
     (out / "units" / "walls.json").write_text('{"1": 1000.0}')  # the interrupted invocation's time
+    # Units of other code are not reused (their keys name a unit's inputs, not the code).
+    (out / "units" / "code.json").write_text('{"commit": "0000000 (another commit)"}')
     capsys.readouterr()
+    assert cli.main([*ARGS, "--out", str(out), "--jobs", "1", "--resume"]) == 2
+    assert "computed by commit 0000000 (another commit)" in capsys.readouterr().err
+    assert store.path(units[1]).is_file()  # the refusal kept the stored units
+    (out / "units" / "code.json").unlink()  # a store without a record (an older run's) is taken
     assert cli.main([*ARGS, "--out", str(out), "--jobs", "1", "--resume"]) == 0
     log = capsys.readouterr().err
     assert log.count("(stored)") == 2  # the two intact units were not run again, the broken one was

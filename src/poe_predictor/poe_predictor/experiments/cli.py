@@ -143,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.resume:
         shutil.rmtree(store.directory, ignore_errors=True)
         shutil.rmtree(model_dir, ignore_errors=True)
+    store.claim(commit)  # a resumed store (and its shared models) must come from the same code
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     all_results: list[dict] = []
     settings: dict[int, dict] = {}
@@ -335,7 +336,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume",
         action="store_true",
-        help="reuse the finished units an interrupted run with the same --out left in DIR/units",
+        help="reuse the finished units an interrupted run with the same --out left in DIR/units "
+        "(refused when that run was of another commit)",
     )
     parser.add_argument(
         "--curve-folds",

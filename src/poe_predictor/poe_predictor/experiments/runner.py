@@ -145,6 +145,24 @@ class UnitStore:
         except (OSError, ValueError, TypeError, AttributeError):
             return {}
 
+    def code(self) -> str | None:
+        """The commit recorded by the invocation that started the store (None: none recorded)."""
+        try:
+            return str(json.loads((self.directory / "code.json").read_text())["commit"])
+        except (OSError, ValueError, TypeError, KeyError):
+            return None
+
+    def claim(self, commit: str) -> None:
+        """Record the code of this invocation; refuse a store that other code started, since unit
+        keys name the inputs of a unit but not the code that computes it."""
+        recorded = self.code()
+        if recorded is not None and recorded != commit:
+            raise ValueError(
+                f"{self.directory}: its units were computed by commit {recorded}, this code is {commit}; "
+                "run without --resume, or resume from that commit (scripts/experiment_snapshot.sh)"
+            )
+        self._write(self.directory / "code.json", json.dumps({"commit": commit}))
+
     def begin(self, experiment: int) -> None:
         self._recorded = self.walls()  # read once: only this invocation writes it from now on
         self._clock = (experiment, self._recorded.get(experiment, 0.0), time.perf_counter())
