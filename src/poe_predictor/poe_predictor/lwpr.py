@@ -58,7 +58,7 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import literal_unroll, njit
 from sklearn.base import BaseEstimator, RegressorMixin
 
 Array = np.ndarray
@@ -86,6 +86,10 @@ _STATE_FIELDS = (
     "R",
 )
 
+
+# The per-field arrays the learning kernels take as one tuple `fields`, in this order (the stored
+# state, plus M_diag, the diagonals of M, and twin, whether field k has field k-1's centre and metric).
+FIELD_ARRAYS = ("out", "c", "M", "M_diag", "twin", *_STATE_FIELDS[3:])
 
 # ---------------------------------------------------------------------- compiled kernels
 # The per-sample loop over plain arrays, compiled by numba (cache=True: once per source change).
@@ -161,30 +165,10 @@ def _same_field(a, b, c, M, M_diag, diag_only):
 
 
 @njit(**_JIT)
-def _copy_field(
-    src, dst, out, c, M, M_diag, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, E, H, R
-):
-    out[dst] = out[src]
-    c[dst] = c[src]
-    M[dst] = M[src]
-    M_diag[dst] = M_diag[src]
-    W[dst] = W[src]
-    x0[dst] = x0[src]
-    beta0[dst] = beta0[src]
-    lam[dst] = lam[src]
-    U[dst] = U[src]
-    P[dst] = P[src]
-    SS[dst] = SS[src]
-    SR[dst] = SR[src]
-    SZ[dst] = SZ[src]
-    beta[dst] = beta[src]
-    sse[dst] = sse[src]
-    ndata[dst] = ndata[src]
-    nproj[dst] = nproj[src]
-    nseen[dst] = nseen[src]
-    E[dst] = E[src]
-    H[dst] = H[src]
-    R[dst] = R[src]
+def _copy_field(src, dst, fields):
+    """Field dst becomes a copy of field src, in every per-field array (FIELD_ARRAYS)."""
+    for array in literal_unroll(fields):
+        array[dst] = array[src]
 
 
 @njit(**_JIT)
@@ -296,30 +280,9 @@ def _update_fields(
     x,
     y,
     K,
-    out,
     w_all,
     w_cutoff,
-    c,
-    M,
-    M_diag,
-    twin,
-    W,
-    x0,
-    beta0,
-    lam,
-    U,
-    P,
-    SS,
-    SR,
-    SZ,
-    beta,
-    sse,
-    ndata,
-    nproj,
-    nseen,
-    E,
-    H,
-    R,
+    fields,
     init_M,
     z,
     s_all,
@@ -338,6 +301,7 @@ def _update_fields(
     """Incremental weighted PLS update (the paper's Table 1) of the fields k < K activated above
     w_cutoff by x (activations w_all), towards their output's target y[out[k]].
     z, s_all, res_all: scratch (n,), (R,), (R,)."""
+    out, c, M, M_diag, twin, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, E, H, R = fields
     n = x.shape[0]
     n_proj_max = U.shape[1]
     for k in range(K):
@@ -438,28 +402,7 @@ def _learn_samples(
     Yn,
     start,
     K,
-    out,
-    c,
-    M,
-    M_diag,
-    twin,
-    W,
-    x0,
-    beta0,
-    lam,
-    U,
-    P,
-    SS,
-    SR,
-    SZ,
-    beta,
-    sse,
-    ndata,
-    nproj,
-    nseen,
-    E,
-    H,
-    R,
+    fields,
     init_M,
     init_M_diag,
     max_fields,
@@ -483,6 +426,7 @@ def _learn_samples(
     """LWPR's update for the samples start.. of (Xn, Yn) (normalised) in order. Returns (number of
     fields, index of the next sample): it stops early when a sample might need more fields than
     the arrays hold (the caller grows them and calls again)."""
+    out, c, M, M_diag, twin, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, E, H, R = fields
     n_samples, n = Xn.shape
     n_out = Yn.shape[1]
     capacity = out.shape[0]
@@ -565,31 +509,7 @@ def _learn_samples(
                 if strong >= 2:
                     last = K - 1
                     if drop != last:
-                        _copy_field(
-                            last,
-                            drop,
-                            out,
-                            c,
-                            M,
-                            M_diag,
-                            W,
-                            x0,
-                            beta0,
-                            lam,
-                            U,
-                            P,
-                            SS,
-                            SR,
-                            SZ,
-                            beta,
-                            sse,
-                            ndata,
-                            nproj,
-                            nseen,
-                            E,
-                            H,
-                            R,
-                        )
+                        _copy_field(last, drop, fields)
                         w_all[drop] = w_all[last]
                         twin[drop] = False
                         if drop + 1 < last:
@@ -599,30 +519,9 @@ def _learn_samples(
             x,
             y,
             K,
-            out,
             w_all,
             w_cutoff,
-            c,
-            M,
-            M_diag,
-            twin,
-            W,
-            x0,
-            beta0,
-            lam,
-            U,
-            P,
-            SS,
-            SR,
-            SZ,
-            beta,
-            sse,
-            ndata,
-            nproj,
-            nseen,
-            E,
-            H,
-            R,
+            fields,
             init_M,
             z,
             s_all,
@@ -913,33 +812,14 @@ class LWPR(BaseEstimator, RegressorMixin):
         while start < len(Xn):
             M_diag = np.ascontiguousarray(np.einsum("kii->ki", self.M_))  # contiguous: the activations read it
             twin = _twin_flags(self.c_, self.M_, M_diag, bool(self.diag_only), self._K)
+            local = {"M_diag": M_diag, "twin": twin}
+            fields = tuple(local[name] if name in local else getattr(self, name + "_") for name in FIELD_ARRAYS)
             self._K, start = _learn_samples(
                 Xn,
                 Yn,
                 start,
                 int(self._K),
-                self.out_,
-                self.c_,
-                self.M_,
-                M_diag,
-                twin,
-                self.W_,
-                self.x0_,
-                self.beta0_,
-                self.lam_,
-                self.U_,
-                self.P_,
-                self.SS_,
-                self.SR_,
-                self.SZ_,
-                self.beta_,
-                self.sse_,
-                self.ndata_,
-                self.nproj_,
-                self.nseen_,
-                self.E_,
-                self.H_,
-                self.R_,
+                fields,
                 init_M,
                 np.ascontiguousarray(np.diag(init_M)),
                 int(self.max_receptive_fields),
