@@ -180,14 +180,7 @@ def _update_metric(
     leverage,
     s_all,
     res_all,
-    c,
-    M,
-    M_diag,
-    W,
-    SS,
-    E,
-    H,
-    R,
+    fields,
     init_M,
     lam_k,
     diag_only,
@@ -196,6 +189,7 @@ def _update_metric(
     max_leverage,
 ):
     """Stochastic gradient step on the penalised leave-one-out cost J of field k (module doc)."""
+    _, c, M, M_diag, _, W, _, _, _, _, _, SS, _, _, _, _, _, _, _, E, H, R = fields
     n = x.shape[0]
     n_proj_max = s_all.shape[0]
     h = min(leverage, max_leverage)
@@ -301,7 +295,7 @@ def _update_fields(
     """Incremental weighted PLS update (the paper's Table 1) of the fields k < K activated above
     w_cutoff by x (activations w_all), towards their output's target y[out[k]].
     z, s_all, res_all: scratch (n,), (R,), (R,)."""
-    out, c, M, M_diag, twin, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, E, H, R = fields
+    out, _, _, _, twin, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, _, _, _ = fields
     n = x.shape[0]
     n_proj_max = U.shape[1]
     for k in range(K):
@@ -375,14 +369,7 @@ def _update_fields(
                 leverage,
                 s_all,
                 res_all,
-                c,
-                M,
-                M_diag,
-                W,
-                SS,
-                E,
-                H,
-                R,
+                fields,
                 init_M,
                 lam_k,
                 diag_only,
