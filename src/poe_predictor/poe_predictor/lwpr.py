@@ -90,6 +90,19 @@ _STATE_FIELDS = (
 # The per-field arrays the learning kernels take as one tuple `fields`, in this order (the stored
 # state, plus M_diag, the diagonals of M, and twin, whether field k has field k-1's centre and metric).
 FIELD_ARRAYS = ("out", "c", "M", "M_diag", "twin", *_STATE_FIELDS[3:])
+# The hyper-parameters of a field's update, one tuple `settings` (init_alpha is the metric's alpha).
+UPDATE_SETTINGS = (
+    "tau_lambda",
+    "final_lambda",
+    "init_S2",
+    "add_threshold",
+    "min_data_add",
+    "update_D",
+    "diag_only",
+    "init_alpha",
+    "penalty",
+    "max_leverage",
+)
 
 # ---------------------------------------------------------------------- compiled kernels
 # The per-sample loop over plain arrays, compiled by numba (cache=True: once per source change).
@@ -281,21 +294,24 @@ def _update_fields(
     z,
     s_all,
     res_all,
-    tau_lambda,
-    final_lambda,
-    init_S2,
-    add_threshold,
-    min_data_add,
-    update_D,
-    diag_only,
-    alpha,
-    penalty,
-    max_leverage,
+    settings,
 ):
     """Incremental weighted PLS update (the paper's Table 1) of the fields k < K activated above
     w_cutoff by x (activations w_all), towards their output's target y[out[k]].
-    z, s_all, res_all: scratch (n,), (R,), (R,)."""
+    z, s_all, res_all: scratch (n,), (R,), (R,); settings: UPDATE_SETTINGS."""
     out, _, _, _, twin, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, _, _, _ = fields
+    (
+        tau_lambda,
+        final_lambda,
+        init_S2,
+        add_threshold,
+        min_data_add,
+        update_D,
+        diag_only,
+        alpha,
+        penalty,
+        max_leverage,
+    ) = settings
     n = x.shape[0]
     n_proj_max = U.shape[1]
     for k in range(K):
@@ -399,21 +415,13 @@ def _learn_samples(
     w_cutoff,
     q_stop,
     init_lambda,
-    tau_lambda,
-    final_lambda,
-    init_S2,
-    add_threshold,
-    min_data_add,
-    update_D,
-    diag_only,
-    alpha,
-    penalty,
-    max_leverage,
+    settings,
 ):
     """LWPR's update for the samples start.. of (Xn, Yn) (normalised) in order. Returns (number of
     fields, index of the next sample): it stops early when a sample might need more fields than
     the arrays hold (the caller grows them and calls again)."""
     out, c, M, M_diag, twin, W, x0, beta0, lam, U, P, SS, SR, SZ, beta, sse, ndata, nproj, nseen, E, H, R = fields
+    init_S2, update_D, diag_only = settings[2], settings[5], settings[6]
     n_samples, n = Xn.shape
     n_out = Yn.shape[1]
     capacity = out.shape[0]
@@ -513,16 +521,7 @@ def _learn_samples(
             z,
             s_all,
             res_all,
-            tau_lambda,
-            final_lambda,
-            init_S2,
-            add_threshold,
-            min_data_add,
-            update_D,
-            diag_only,
-            alpha,
-            penalty,
-            max_leverage,
+            settings,
         )
     return K, n_samples
 
@@ -795,6 +794,9 @@ class LWPR(BaseEstimator, RegressorMixin):
         thresholds = [self.w_gen, self.w_cutoff] + ([self.w_prune] if self.w_prune < 1.0 else [])
         q_stop = _stop_exponent(float(min(thresholds)))
         init_M = np.ascontiguousarray(self.init_M_, dtype=float)
+        settings = tuple(
+            (bool if name in ("update_D", "diag_only") else float)(getattr(self, name)) for name in UPDATE_SETTINGS
+        )
         start = 0
         while start < len(Xn):
             M_diag = np.ascontiguousarray(np.einsum("kii->ki", self.M_))  # contiguous: the activations read it
@@ -816,16 +818,7 @@ class LWPR(BaseEstimator, RegressorMixin):
                 float(self.w_cutoff),
                 q_stop,
                 float(self.init_lambda),
-                float(self.tau_lambda),
-                float(self.final_lambda),
-                float(self.init_S2),
-                float(self.add_threshold),
-                float(self.min_data_add),
-                bool(self.update_D),
-                bool(self.diag_only),
-                float(self.init_alpha),
-                float(self.penalty),
-                float(self.max_leverage),
+                settings,
             )
             if start < len(Xn):  # the next sample may need more fields than the arrays hold
                 self._grow()
