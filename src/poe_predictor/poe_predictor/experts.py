@@ -212,8 +212,8 @@ class LocalExpert(Expert):
     whether it pushes a wall or a lid, in a frame that still transfers between faces and objects.
     Measured on independent tuning pools (seed 11, 40 test trials, 1000 training trials; session 6,
     results/README.md), poe E_av patch -> lever: Exp. 1 0.137 -> 0.139, Exp. 2 0.431 -> 0.422,
-    Exp. 3 0.277 -> 0.256, Exp. 4 0.413 -> 0.412, Exp. 5 (box) 0.295 -> 0.245; held-out trials
-    1000-1039 of the Exp. 6 and 7 pools 0.157 -> 0.150 and 0.216 -> 0.202. At full size (the
+    Exp. 3 0.277 -> 0.256, Exp. 4 0.413 -> 0.412, Exp. 5 (box) 0.295 -> 0.245; trials 1000-1039
+    of the Exp. 6 and 7 pools (the experiments' own) 0.157 -> 0.150 and 0.216 -> 0.202. At full size (the
     session-6 run against session 5's with the same widening): Exp. 5 poe 0.243 -> 0.178, Exp. 3
     0.324 -> 0.304, physics_poe Exp. 4 0.480 -> 0.354 and Exp. 8 0.258 -> 0.183; Exp. 1
     0.168 -> 0.172, Exp. 2 0.384 -> 0.393, physics_poe Exp. 9 0.321 -> 0.342.
