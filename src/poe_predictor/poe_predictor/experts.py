@@ -253,10 +253,11 @@ class LocalExpert(Expert):
         motion = (rot_al_t @ (a1[:, :3, 3] - a[:, :3, 3])[..., None])[..., 0]
         parts = [lf.gap[:, None], motion]
         if self.inputs == "lever":
+            normal = lf.b_l_in_b[:, None, :3, 2]  # (N, 1, 3), in B
+            up_dot_normal = (normal @ b[:, 2, :3, None])[:, 0]  # world up in B is row 2 of B's rotation
             rot_bl_t = np.swapaxes(lf.b_l_in_b[:, :3, :3], -1, -2)
-            up = (rot_bl_t @ np.swapaxes(b[:, :3, :3], -1, -2)[:, :, 2, None])[:, 2, :]  # up . normal
             com = (rot_bl_t @ (shape.center_of_mass() - lf.b_l_in_b[:, :3, 3])[..., None])[..., 0]
-            parts += [up, com]
+            parts += [up_dot_normal, com]
         y = np.concatenate(parts, axis=-1)[:, None]
         maps = rep.motion_map(lf.b_l_in_b)
         maps[:, self._unmodelled, :] = 0.0  # marginalised: z = 0 there for every sample and candidate
