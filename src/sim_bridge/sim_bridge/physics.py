@@ -21,8 +21,9 @@ from dataclasses import asdict, dataclass, replace
 # cached trial pools made by an older simulator are regenerated. pushes.json records it and
 # `pushcell sim version` prints it. 1: pools without a recorded version; 2: contact ERP 0.2
 # (was 1.0), finger limited to 40 N and 0.5 m/s (was 200 N, unlimited speed); 3: REALITY a real
-# sheet-metal flap on a real table (friction, centre of mass).
-SIM_VERSION = 3
+# sheet-metal flap on a real table (friction, centre of mass); 4: every batch push runs along
+# one world direction (scenarios.Scenario.push_yaw: Bullet's friction is anisotropic in world axes).
+SIM_VERSION = 4
 
 
 @dataclass(frozen=True)

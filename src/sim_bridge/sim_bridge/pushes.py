@@ -16,7 +16,7 @@ import json
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_all_start_methods, get_context
 from pathlib import Path
 from typing import Any
@@ -198,6 +198,27 @@ def plan_contact_push(
     )
 
 
+def push_yaw_of(plan: PushPlan) -> float:
+    """World yaw (rad) of the push's horizontal motion (0 for a purely vertical push)."""
+    d = plan.end - plan.start
+    return math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > 1e-9 else 0.0
+
+
+def turn_about_object(object_pose: Array, plan: PushPlan, angle: float) -> tuple[Array, PushPlan]:
+    """Object pose and push turned together by angle (rad) about the vertical axis through the
+    object's origin: the same push relative to the object, run in another world direction."""
+    rot = _rot_z(angle)
+    centre = object_pose[:3, 3]
+    offset = centre - rot @ centre
+    turned = make_transform(rot @ object_pose[:3, :3], centre.copy())
+    return turned, replace(
+        plan,
+        start=rot @ plan.start + offset,
+        end=rot @ plan.end + offset,
+        finger_rotation=rot @ plan.finger_rotation,
+    )
+
+
 def push_is_clear(shape: ObjectShape, object_pose: Array, plan: PushPlan) -> bool:
     """The finger starts clear of the object and the table, and its sphere reaches the object
     from outside (the approach segment before the last 2 mm is free)."""
@@ -254,6 +275,8 @@ def sample_trial(scenario: Scenario, base_shape: ObjectShape, seed: int, index: 
             rng=rng,
         )
         if push_is_clear(shape, pose, plan):
+            if scenario.push_yaw is not None:
+                pose, plan = turn_about_object(pose, plan, scenario.push_yaw - push_yaw_of(plan))
             return TrialSpec(index, shape, pose, plan)
     raise PushSamplingError(f"scenario {scenario.name}: no clear push start for trial {index} in {MAX_ATTEMPTS} tries")
 

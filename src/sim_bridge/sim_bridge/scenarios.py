@@ -22,7 +22,19 @@ Conventions (body frame of ObjectShape, push_interfaces/msg/ObjectShape.msg):
 - path: the finger sphere centre starts `approach` before touching and moves `length` in a
   straight line; still from 0 to move_start, linear from move_start to move_end, still after.
 - object pose: the stable resting pose of the shape with the lowest centre of mass (polyflap on
-  its bottom flange), centre at object_xy + U(+-object_xy_spread), yaw U(-pi, pi).
+  its bottom flange), centre at object_xy + U(+-object_xy_spread), yaw U(-pi, pi); then, with
+  push_yaw set (the default, +y: away from the arm's base), object and push are turned together
+  about the object's vertical axis until the push runs along push_yaw, so the object's world yaw
+  is set by the face and the push angle.
+
+Why push_yaw: Bullet's friction is anisotropic in world axes (its friction directions are fixed
+to the world, and its cone friction only approximates isotropy). Measured with the nominal
+physics: a polyflap sliding from 0.3 m/s stops after 8.54 mm along a world axis and after 9.52 mm
+at 45 degrees; the same central front push with the whole scene turned by 0/10/30/45/90 degrees
+ends with object yaws of -21.7/-11.5/35.4/-35.3/-22.2 degrees (std of the final yaw over scene
+turns 19 degrees over 6 pushes; the same with a 4x smaller time step or 300 solver iterations).
+Predictors see the push relative to the object, so that dependence on the world yaw was noise
+they could not learn. Pools made before (simulation version 3) had random world yaws.
 """
 
 from __future__ import annotations
@@ -57,6 +69,13 @@ class Scenario:
     object_xy: tuple[float, float] = (0.0, 0.35)
     object_xy_spread: tuple[float, float] = (0.04, 0.04)
     object_yaw: tuple[float, float] = (-math.pi, math.pi)
+    # World direction (yaw, rad) of every push's horizontal motion: the sampled object pose and
+    # push are turned together about the object's vertical axis until the push runs along it
+    # (None: keep the uniformly random object yaw). Bullet's friction is not isotropic (its
+    # friction directions are fixed to world axes), so the same push on the same object gave
+    # other motions at other world yaws; with one push direction the outcome is a function of
+    # the push relative to the object, as on a real table. See the module docstring.
+    push_yaw: float | None = 90.0 * DEG
     duration: float = 10.0
     rate_hz: float = 15.0
     move_start: float = 1.0
@@ -75,6 +94,14 @@ SCENARIOS: dict[str, Scenario] = {
             "mixed",
             "Experiment 1: orthogonal and oblique pushes on the front and back faces",
             _BOTH_ORTHOGONAL + _BOTH_OBLIQUE,
+        ),
+        Scenario(
+            "mixed_central",
+            "Experiment 1's pushes narrowed to the middle of the face (height 40-60 %, lateral +-10 %):"
+            " a diagnostic of how much of the prediction error the variety of the pushes makes",
+            _BOTH_ORTHOGONAL + _BOTH_OBLIQUE,
+            height=(0.4, 0.6),
+            lateral=(-0.1, 0.1),
         ),
         Scenario("orthogonal", "Experiment 2 training: orthogonal pushes, front and back", _BOTH_ORTHOGONAL),
         Scenario("oblique", "Experiment 2 testing: oblique pushes, front and back", _BOTH_OBLIQUE),

@@ -1,14 +1,23 @@
 """Pushed objects behave as they should: slide, topple, yaw; same seed, same trial."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from pushcell_common.rigid_body import pose_vector_to_matrix, rotation_angle
+from pushcell_common.rigid_body import pose_vector_to_matrix, rotation_angle, transform_inverse
 from pushcell_common.shapes import ObjectShape
 from sim_bridge.physics import NOMINAL, REALITY
-from sim_bridge.pushes import plan_contact_push, resting_pose, sample_trial, simulate_push, simulate_trial
+from sim_bridge.pushes import (
+    plan_contact_push,
+    push_yaw_of,
+    resting_pose,
+    sample_trial,
+    simulate_push,
+    simulate_trial,
+    turn_about_object,
+)
 from sim_bridge.scenarios import SCENARIOS, get_scenario
 from sim_bridge.world import CellWorld
 
@@ -137,3 +146,53 @@ def test_downward_pushes_that_pin_a_flange_keep_it_on_the_table(index):
     assert poses[:, 2].min() > -0.01
     speeds = np.linalg.norm(np.diff(trial.finger_poses[:, :3], axis=0), axis=1) * 15.0
     assert speeds.max() <= NOMINAL.finger_max_speed + 1e-6
+
+
+def _in_object_frame(spec):
+    to_body = transform_inverse(spec.object_pose)
+    return [to_body[:3, :3] @ p + to_body[:3, 3] for p in (spec.plan.start, spec.plan.end)] + [
+        to_body[:3, :3] @ spec.plan.finger_rotation
+    ]
+
+
+@pytest.mark.parametrize("name", ["mixed", "box", "angle_variants"])
+def test_pushes_run_along_the_scenarios_world_direction_and_keep_their_relative_geometry(name):
+    base = ObjectShape("box", (0.08, 0.08, 0.08), 0.1) if name == "box" else ObjectShape.standard_polyflap()
+    scenario = get_scenario(name)
+    free = replace(scenario, push_yaw=None)
+    yaws = []
+    for i in range(12):
+        spec, old = sample_trial(scenario, base, 3, i), sample_trial(free, base, 3, i)
+        assert abs(math.remainder(push_yaw_of(spec.plan) - scenario.push_yaw, 2 * math.pi)) < 1e-9
+        # The same push relative to the object (turned with it about its vertical axis).
+        for a, b in zip(_in_object_frame(spec), _in_object_frame(old)):
+            assert np.allclose(a, b, atol=1e-9)
+        assert np.allclose(spec.object_pose[:3, 3], old.object_pose[:3, 3])
+        assert np.allclose(spec.object_pose[:3, 2], [0.0, 0.0, 1.0])
+        yaws.append(math.atan2(old.object_pose[1, 0], old.object_pose[0, 0]))
+    assert np.ptp(yaws) > 2.0  # without push_yaw the object's world yaw is random
+
+
+def _motion_in_object_frame(poses):
+    m = pose_vector_to_matrix(poses)
+    return transform_inverse(m[0]) @ m
+
+
+def test_the_same_relative_push_moves_the_object_alike_wherever_it_stands_on_the_table():
+    """With one push direction (push_yaw) an outcome depends on the push relative to the object,
+    not on where the object stands; turning the scene, which Bullet's world-fixed friction
+    directions do not allow for, changes the motion."""
+    spec = sample_trial(get_scenario("mixed_central"), ObjectShape.standard_polyflap(), 1, 1)
+    shifted_pose = spec.object_pose.copy()
+    shifted_pose[:2, 3] += [0.03, -0.02]
+    shift = shifted_pose[:3, 3] - spec.object_pose[:3, 3]
+    shifted_plan = replace(spec.plan, start=spec.plan.start + shift, end=spec.plan.end + shift)
+    turned_pose, turned_plan = turn_about_object(spec.object_pose, spec.plan, math.radians(30.0))
+    with CellWorld() as world:
+        base = _motion_in_object_frame(simulate_push(world, spec.shape, spec.object_pose, spec.plan).object_poses)
+        shifted = _motion_in_object_frame(simulate_push(world, spec.shape, shifted_pose, shifted_plan).object_poses)
+        turned = _motion_in_object_frame(simulate_push(world, spec.shape, turned_pose, turned_plan).object_poses)
+    assert np.linalg.norm(base[-1, :3, 3]) > 0.1  # it was pushed
+    assert np.abs(shifted[:, :3, 3] - base[:, :3, 3]).max() < 1e-5
+    assert np.degrees(rotation_angle(shifted[-1, :3, :3].T @ base[-1, :3, :3])) < 0.01
+    assert np.degrees(rotation_angle(turned[-1, :3, :3].T @ base[-1, :3, :3])) > 5.0
