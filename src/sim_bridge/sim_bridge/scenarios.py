@@ -71,10 +71,7 @@ class Scenario:
     object_yaw: tuple[float, float] = (-math.pi, math.pi)
     # World direction (yaw, rad) of every push's horizontal motion: the sampled object pose and
     # push are turned together about the object's vertical axis until the push runs along it
-    # (None: keep the uniformly random object yaw). Bullet's friction is not isotropic (its
-    # friction directions are fixed to world axes), so the same push on the same object gave
-    # other motions at other world yaws; with one push direction the outcome is a function of
-    # the push relative to the object, as on a real table. See the module docstring.
+    # (None: keep the uniformly random object yaw). Why: "Why push_yaw" in the module docstring.
     push_yaw: float | None = 90.0 * DEG
     duration: float = 10.0
     rate_hz: float = 15.0

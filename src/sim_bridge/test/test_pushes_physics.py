@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pushcell_common.rigid_body import pose_vector_to_matrix, rotation_angle, transform_inverse
+from pushcell_common.rigid_body import pose_vector_to_matrix, rotation_angle, transform_inverse, transform_points
 from pushcell_common.shapes import ObjectShape
 from sim_bridge.physics import NOMINAL, REALITY
 from sim_bridge.pushes import (
@@ -150,8 +150,9 @@ def test_downward_pushes_that_pin_a_flange_keep_it_on_the_table(index):
 
 def _in_object_frame(spec):
     to_body = transform_inverse(spec.object_pose)
-    return [to_body[:3, :3] @ p + to_body[:3, 3] for p in (spec.plan.start, spec.plan.end)] + [
-        to_body[:3, :3] @ spec.plan.finger_rotation
+    return [
+        transform_points(to_body, np.stack([spec.plan.start, spec.plan.end])),
+        to_body[:3, :3] @ spec.plan.finger_rotation,
     ]
 
 
