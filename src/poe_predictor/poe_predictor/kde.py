@@ -17,6 +17,9 @@ Deviations (for speed and robustness, documented here):
   over Z are then widened by d_nearest / sqrt(d_max) (extrapolation_widening), so that an
   expert asked far outside its data is less sure and the other experts of a product decide
   (a polyflap model predicting a box, Experiment 5);
+- optionally (linear_correction_neighbours > 0) the samples Z_i of a conditional that is not
+  extrapolated are moved to the query along a local-linear fit before they make the mixture
+  (ConditionalKDE._linear_correction);
 - Eq. 5.24 is given with its normalising constant (2 pi)^{-L/2} |C_Z|^{-1/2}, so that p(Z|Y) is a
   density in Z (it integrates to 1).
 """
@@ -105,7 +108,9 @@ class ConditionalKDE:
     widening_threshold: when fewer than min_neighbours samples lie within d_max, the kernels are
     widened by the ratio of the nearest sample's distance to sqrt(d_max), if that ratio exceeds
     widening_threshold (1.0: always; a deviation from the thesis, which does not say what its
-    experts do far from their samples).
+    experts do far from their samples). linear_correction_neighbours (0: off, the thesis) and
+    linear_correction_ridge: the local-linear correction of the conditional's samples (see
+    _linear_correction).
     """
 
     def __init__(
@@ -118,6 +123,9 @@ class ConditionalKDE:
         min_bandwidth_z: Array | float = 1e-4,
         extrapolation_widening: bool = True,
         widening_threshold: float = 1.0,
+        linear_correction_neighbours: int = 0,
+        linear_correction_ridge: float = 10.0,
+        linear_correction_reach: float = 1.0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
         self.d_max = d_max
@@ -127,6 +135,9 @@ class ConditionalKDE:
         self.min_bandwidth_z = min_bandwidth_z
         self.extrapolation_widening = extrapolation_widening
         self.widening_threshold = widening_threshold
+        self.linear_correction_neighbours = linear_correction_neighbours
+        self.linear_correction_ridge = linear_correction_ridge
+        self.linear_correction_reach = linear_correction_reach
 
     def fit(self, y: Array, z: Array, bandwidths: Array | None = None) -> ConditionalKDE:
         """Store the samples (N, K) and (N, L); bandwidths (K+L,) given or from the rule of thumb."""
@@ -181,7 +192,37 @@ class ConditionalKDE:
             ratio = float(dist.min()) / np.sqrt(self.d_max)
             if ratio > self.widening_threshold:
                 h_z = h_z * max(1.0, ratio)
-        return WeightedSamples(self.z_[idx], w / w.sum(), h_z, extrapolated)
+        z = self.z_[idx]
+        # How far out the query is: the min_neighbours-th nearest sample's distance over sqrt(d_max)
+        # (at most 1 when the conditional is not extrapolated).
+        reach = float(dist.max()) / np.sqrt(self.d_max) if extrapolated else 1.0
+        if self.linear_correction_neighbours > 0 and reach <= self.linear_correction_reach:
+            z = self._linear_correction(q, idx, z)
+        return WeightedSamples(z, w / w.sum(), h_z, extrapolated)
+
+    def _linear_correction(self, q: Array, idx: Array, z: Array) -> Array:
+        """Samples moved to the query along a local-linear fit: z_i + B^T (q - y_i).
+
+        B is a ridge regression of Z on the bandwidth-scaled Y over the
+        linear_correction_neighbours nearest samples (the regression adjustment of approximate
+        Bayesian computation, Beaumont et al. 2002), so that a conditional between samples
+        interpolates their motions instead of copying the nearest. The moved samples are clipped
+        to the range of Z over those neighbours, so that a fit never predicts a motion beyond
+        every motion seen near the query. condition() applies it only to conditionals that are not
+        extrapolated (at least min_neighbours samples within d_max): farther out the fit
+        extrapolates along directions its neighbours do not vary in (other shapes, other push
+        directions). A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
+        """
+        k = min(self.linear_correction_neighbours, self.n_samples)
+        _, near = self.tree_.query(q, k=k)
+        near = np.atleast_1d(near)
+        ys = self.y_[near] / self.h_y_
+        zs = self.z_[near]
+        yc = ys - ys.mean(0)
+        gram = yc.T @ yc + self.linear_correction_ridge * np.eye(ys.shape[1])
+        slope = np.linalg.solve(gram, yc.T @ (zs - zs.mean(0)))  # (K, L)
+        moved = z + (q - self.y_[idx] / self.h_y_) @ slope
+        return np.clip(moved, zs.min(0), zs.max(0))
 
     # State for model files.
 
@@ -204,4 +245,7 @@ class ConditionalKDE:
             "min_neighbours": self.min_neighbours,
             "extrapolation_widening": self.extrapolation_widening,
             "widening_threshold": self.widening_threshold,
+            "linear_correction_neighbours": self.linear_correction_neighbours,
+            "linear_correction_ridge": self.linear_correction_ridge,
+            "linear_correction_reach": self.linear_correction_reach,
         }

@@ -184,7 +184,15 @@ class PoEPredictor:
     conditionals are widened only beyond this distance ratio; 30 was chosen on independent
     tuning pools, seed 11, and measured at full size in all nine experiments, results/README.md:
     Exp. 4 poe 0.457 -> 0.357, Exp. 1 0.176 -> 0.168, the rest within +-0.011; 1.0 widens
-    always, the earlier default); population, generations,
+    always, the earlier default); linear_correction_neighbours, linear_correction_ridge,
+    linear_correction_reach (kde.ConditionalKDE._linear_correction, of the global expert only: its
+    conditional's samples are moved to the query along a ridge fit over its 128 nearest samples,
+    where the query's min_neighbours-th nearest sample is within reach * sqrt(d_max); 0
+    neighbours = the thesis' Eq. 5.24. Chosen on independent tuning pools, seed 11, 1000
+    training trials of the experiments' training pools; session 8, results/README.md: poe E_av
+    off -> on, Exp. 1 (80 trials) 0.165 -> 0.102, Exp. 2 (60) 0.419 -> 0.419, Exp. 3 (60)
+    0.346 -> 0.207, Exp. 4 (60) 0.392 -> 0.389; reach 1 / 2 / unlimited gave Exp. 3 0.300 / 0.241 /
+    0.226 and Exp. 4 0.387 / 0.384 / 0.465); population, generations,
     de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
     best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
@@ -218,6 +226,9 @@ class PoEPredictor:
         max_neighbours: int = 48,
         min_neighbours: int = 4,
         widening_threshold: float = 30.0,
+        linear_correction_neighbours: int = 128,
+        linear_correction_ridge: float = 10.0,
+        linear_correction_reach: float = 3.0,
         population: int = 24,
         generations: int = 12,
         de_factor: float = 0.5,
@@ -241,6 +252,9 @@ class PoEPredictor:
         self.max_neighbours = max_neighbours
         self.min_neighbours = min_neighbours
         self.widening_threshold = widening_threshold
+        self.linear_correction_neighbours = linear_correction_neighbours
+        self.linear_correction_ridge = linear_correction_ridge
+        self.linear_correction_reach = linear_correction_reach
         self.population = population
         self.generations = generations
         self.de_factor = de_factor
@@ -267,6 +281,9 @@ class PoEPredictor:
         "max_neighbours",
         "min_neighbours",
         "widening_threshold",
+        "linear_correction_neighbours",
+        "linear_correction_ridge",
+        "linear_correction_reach",
         "population",
         "generations",
         "de_factor",
@@ -307,6 +324,9 @@ class PoEPredictor:
 
     def _make_experts(self) -> list[Expert]:
         experts = make_experts(self.method, self.shape_kind_, self._kde_params())
+        experts[0].kde.linear_correction_neighbours = self.linear_correction_neighbours  # the global expert
+        experts[0].kde.linear_correction_ridge = self.linear_correction_ridge
+        experts[0].kde.linear_correction_reach = self.linear_correction_reach
         for expert in experts:
             if isinstance(expert, ShapeExpert):
                 expert.kde.bandwidth_scale = self.shape_bandwidth_scale
@@ -538,8 +558,10 @@ class PoEPredictor:
     def from_state(cls, arrays: dict[str, Array], meta: dict) -> PoEPredictor:
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
-        # Files written before local_inputs existed hold local experts of the thesis' inputs.
-        predictor = cls(**{"local_inputs": "patch", **meta.get("hyper_parameters", {})})
+        # Files written before local_inputs and linear_correction_neighbours existed hold the
+        # thesis' local expert and an uncorrected global expert.
+        before = {"local_inputs": "patch", "linear_correction_neighbours": 0}
+        predictor = cls(**{**before, **meta.get("hyper_parameters", {})})
         predictor.shape_kind_ = str(meta["shape_kind"])
         predictor.experts_ = predictor._make_experts()
         names = [e["name"] for e in meta.get("experts", [])]

@@ -92,6 +92,44 @@ def test_extrapolated_conditionals_widen_by_the_distance_ratio_above_the_thresho
     assert np.allclose(kde.condition(np.array([y_far])).bandwidths, kde.h_z_)
 
 
+def test_linear_correction_interpolates_between_samples_and_stays_in_their_range():
+    # Z = 3 Y1 - Y2 sampled on two clusters at Y1 = -1 and +1: a query at Y1 = 0.2 has neighbours
+    # within d_max on one side only. The plain conditional copies their Z; the corrected one moves
+    # them onto the line at the query, and never beyond the Z range of the fit's neighbours.
+    rng = np.random.default_rng(4)
+    y = np.column_stack([rng.choice([-1.0, 1.0], 400) + rng.normal(scale=0.02, size=400), rng.uniform(0, 1, 400)])
+    z = (3.0 * y[:, 0] - y[:, 1])[:, None]
+    kde = ConditionalKDE(bandwidth_scale=0.3, d_max=64.0, min_neighbours=8).fit(y, z)
+    query = np.array([0.2, 0.5])
+    plain = kde.condition(query)
+    assert not plain.extrapolated
+    assert np.all(np.abs(plain.z[:, 0] - (3.0 * 0.2 - 0.5)) > 2.0)  # copies of a cluster's motions
+    kde.linear_correction_neighbours, kde.linear_correction_ridge = 200, 1e-6
+    corrected = kde.condition(query)
+    assert corrected.z[:, 0] == pytest.approx(np.full(len(corrected.z), 3.0 * 0.2 - 0.5), abs=1e-3)
+    assert np.array_equal(corrected.weights, plain.weights)
+    # The fit's neighbours from one cluster only: it extrapolates, the clip holds it to their range.
+    kde.linear_correction_neighbours = 20
+    _, near = kde.tree_.query(query / kde.h_y_, k=20)
+    clipped = kde.condition(query)
+    assert np.all(clipped.z >= z[near].min() - 1e-12) and np.all(clipped.z <= z[near].max() + 1e-12)
+    assert kde.get_params()["linear_correction_neighbours"] == 20
+    # An extrapolated conditional (fewer than min_neighbours within d_max) is left as it is,
+    # unless its min_neighbours-th nearest sample lies within linear_correction_reach * sqrt(d_max).
+    far = np.array([4.0, 0.5])
+    kde.linear_correction_neighbours = 0
+    far_plain = kde.condition(far)
+    kde.linear_correction_neighbours = 200
+    far_cond = kde.condition(far)
+    assert far_cond.extrapolated and np.array_equal(far_cond.z, far_plain.z)
+    reach = kde.tree_.query(far / kde.h_y_, k=kde.min_neighbours)[0][-1] / np.sqrt(kde.d_max)
+    kde.linear_correction_reach = 1.01 * reach
+    _, near = kde.tree_.query(far / kde.h_y_, k=200)
+    assert np.allclose(kde.condition(far).z, z[near].max())  # the line's 11.5, clipped
+    kde.linear_correction_reach = 0.99 * reach
+    assert np.array_equal(kde.condition(far).z, far_plain.z)
+
+
 def test_weighted_samples_sampling_matches_density():
     rng = np.random.default_rng(3)
     ws = WeightedSamples(np.array([[0.0], [1.0]]), np.array([0.25, 0.75]), np.array([0.1]))

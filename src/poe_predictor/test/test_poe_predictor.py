@@ -97,22 +97,26 @@ def test_save_load_gives_identical_predictions(poe_model, test_trials, tmp_path)
     assert loaded.get_params() == poe_model.get_params()
 
 
-def test_a_model_file_from_before_local_inputs_loads_with_the_thesis_local_expert(train_trials, test_trials, tmp_path):
-    # Model files written before the local_inputs hyper-parameter existed hold local experts of
-    # the thesis' 4-D inputs: they load as local_inputs="patch", not as today's default.
+@pytest.mark.parametrize(("name", "value_before"), [("local_inputs", "patch"), ("linear_correction_neighbours", 0)])
+def test_a_model_file_from_before_a_hyper_parameter_loads_with_the_behaviour_of_then(
+    name, value_before, train_trials, test_trials, tmp_path
+):
+    # Model files written before local_inputs existed hold local experts of the thesis' 4-D
+    # inputs, those from before linear_correction_neighbours an uncorrected global expert: they
+    # load with that behaviour, not with today's default.
     from poe_predictor.model_io import META_KEY
 
-    model = make_predictor("poe", local_inputs="patch", generations=6).fit(train_trials[:30])
+    model = make_predictor("poe", generations=6, **{name: value_before}).fit(train_trials[:30])
     path = save_model(tmp_path / "model.npz", model)
     with np.load(path, allow_pickle=False) as data:
-        arrays = {name: data[name] for name in data.files}
+        arrays = {key: data[key] for key in data.files}
     document = json.loads(str(arrays.pop(META_KEY)))
     for params in (document["hyper_parameters"], document["meta"]["hyper_parameters"]):
-        del params["local_inputs"]
+        del params[name]
     with open(path, "wb") as f:
         np.savez(f, **arrays, **{META_KEY: np.array(json.dumps(document))})
     loaded = load_model(path, expected_method="poe")
-    assert loaded.local_inputs == "patch"
+    assert getattr(loaded, name) == value_before
     trial = test_trials[0]
     assert np.array_equal(_predict(loaded, trial).object_poses, _predict(model, trial).object_poses)
 
