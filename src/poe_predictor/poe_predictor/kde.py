@@ -17,9 +17,9 @@ Deviations (for speed and robustness, documented here):
   over Z are then widened by d_nearest / sqrt(d_max) (extrapolation_widening), so that an
   expert asked far outside its data is less sure and the other experts of a product decide
   (a polyflap model predicting a box, Experiment 5);
-- optionally (linear_correction_neighbours > 0) the samples Z_i of a conditional that is not
-  extrapolated are moved to the query along a local-linear fit before they make the mixture
-  (ConditionalKDE._linear_correction);
+- optionally (linear_correction_neighbours > 0) the samples Z_i of a conditional are moved to
+  the query along a local-linear fit before they make the mixture, where the query is within
+  linear_correction_reach of the data (ConditionalKDE._linear_correction);
 - Eq. 5.24 is given with its normalising constant (2 pi)^{-L/2} |C_Z|^{-1/2}, so that p(Z|Y) is a
   density in Z (it integrates to 1).
 """
@@ -108,9 +108,9 @@ class ConditionalKDE:
     widening_threshold: when fewer than min_neighbours samples lie within d_max, the kernels are
     widened by the ratio of the nearest sample's distance to sqrt(d_max), if that ratio exceeds
     widening_threshold (1.0: always; a deviation from the thesis, which does not say what its
-    experts do far from their samples). linear_correction_neighbours (0: off, the thesis) and
-    linear_correction_ridge: the local-linear correction of the conditional's samples (see
-    _linear_correction).
+    experts do far from their samples). linear_correction_neighbours (0: off, the thesis),
+    linear_correction_ridge and linear_correction_reach: the local-linear correction of the
+    conditional's samples (see _linear_correction).
     """
 
     def __init__(
@@ -208,10 +208,11 @@ class ConditionalKDE:
         Bayesian computation, Beaumont et al. 2002), so that a conditional between samples
         interpolates their motions instead of copying the nearest. The moved samples are clipped
         to the range of Z over those neighbours, so that a fit never predicts a motion beyond
-        every motion seen near the query. condition() applies it only to conditionals that are not
-        extrapolated (at least min_neighbours samples within d_max): farther out the fit
-        extrapolates along directions its neighbours do not vary in (other shapes, other push
-        directions). A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
+        every motion seen near the query. condition() applies it only where the query's
+        min_neighbours-th nearest sample lies within linear_correction_reach * sqrt(d_max)
+        (reach 1: conditionals that are not extrapolated): farther out the fit extrapolates
+        along directions its neighbours do not vary in (other shapes, other push directions).
+        A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
         """
         k = min(self.linear_correction_neighbours, self.n_samples)
         _, near = self.tree_.query(q, k=k)
