@@ -15,6 +15,7 @@ import numpy as np
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -145,15 +146,18 @@ class KatanaDriverNode(Node):
         state = self.link.state
         if state is None or time.monotonic() - state.stamp > 0.5:
             return  # no fresh encoder reading (link down): publish nothing rather than stale positions
+        if self._previous is not None and state.stamp <= self._previous[0]:
+            return  # no new encoder reading since the last message
         msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        # Stamped with the time the reading arrived, not the time this timer fired: under load the
+        # timer runs late, and a publish-time stamp would pair old positions with a later time.
+        age = Duration(seconds=time.monotonic() - state.stamp)
+        msg.header.stamp = (self.get_clock().now() - age).to_msg()
         msg.name = list(JOINT_NAMES)
         msg.position = state.positions.tolist()
-        if self._previous is not None and state.stamp > self._previous[0]:
+        if self._previous is not None:
             msg.velocity = ((state.positions - self._previous[1]) / (state.stamp - self._previous[0])).tolist()
-            self._previous = (state.stamp, state.positions)
-        elif self._previous is None:
-            self._previous = (state.stamp, state.positions)
+        self._previous = (state.stamp, state.positions)
         self._joint_pub.publish(msg)
 
     def _on_stop(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
