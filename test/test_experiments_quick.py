@@ -175,3 +175,16 @@ def test_bad_arguments_are_refused_with_the_reason(tmp_path, capsys):
     assert cli.main(["merge", "--from", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
     assert "cannot read" in capsys.readouterr().err
     assert set(EXPERIMENTS[1].quick_methods) <= set(EXPERIMENTS[1].methods)
+
+
+def test_merged_notes_tell_runs_of_the_same_directory_name_apart(tmp_path):
+    assert cli.run_labels(["/r/run8/e1", "/r/run9/e1", "/r/full-run"]) == ["run8/e1", "run9/e1", "full-run"]
+    for run in ("run8", "run9"):
+        (tmp_path / run / "e1").mkdir(parents=True)
+        payload = {"command": "c", "commit": run, "wall_s": 1.0, "summary": {}, "notes": {"1": [f"from {run}"]}}
+        (tmp_path / run / "e1" / "results.json").write_text(json.dumps(payload))
+    merged = tmp_path / "merged"
+    sources = [str(tmp_path / run / "e1") for run in ("run8", "run9")]
+    assert cli.main(["merge", "--from", *sources, "--out", str(merged)]) == 0
+    notes = json.loads((merged / "results.json").read_text())["notes"]["1"]
+    assert notes == ["run8/e1: from run8", "run9/e1: from run9"]

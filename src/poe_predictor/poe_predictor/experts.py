@@ -186,6 +186,10 @@ class GlobalParamExpert(Expert):
         return y, _identity_maps(len(b))
 
 
+# Twist (v, omega) dimensions of the object's motion that the global expert's local-linear
+# correction moves (kde.ConditionalKDE.linear_correction_dims): all, or the motion in the object's
+# x-y plane (v_x, v_y, omega_z; the table's plane while the object stands on its base).
+GLOBAL_CORRECTION_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "planar": (0, 1, 5)}
 # Twist (v, omega) dimensions of the contact patch's motion that a local expert models.
 LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "translation": (0, 1, 2), "normal": (2,)}
 # Inputs of a local expert: the patch relation alone (the thesis) or with the lever arm.

@@ -109,8 +109,9 @@ class ConditionalKDE:
     widened by the ratio of the nearest sample's distance to sqrt(d_max), if that ratio exceeds
     widening_threshold (1.0: always; a deviation from the thesis, which does not say what its
     experts do far from their samples). linear_correction_neighbours (0: off, the thesis),
-    linear_correction_ridge and linear_correction_reach: the local-linear correction of the
-    conditional's samples (see _linear_correction).
+    linear_correction_ridge, linear_correction_reach and linear_correction_dims (the dimensions of
+    Z it moves, None: all): the local-linear correction of the conditional's samples (see
+    _linear_correction).
     """
 
     def __init__(
@@ -126,6 +127,7 @@ class ConditionalKDE:
         linear_correction_neighbours: int = 0,
         linear_correction_ridge: float = 10.0,
         linear_correction_reach: float = 1.0,
+        linear_correction_dims: tuple[int, ...] | None = None,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
         self.d_max = d_max
@@ -138,6 +140,7 @@ class ConditionalKDE:
         self.linear_correction_neighbours = linear_correction_neighbours
         self.linear_correction_ridge = linear_correction_ridge
         self.linear_correction_reach = linear_correction_reach
+        self.linear_correction_dims = linear_correction_dims
 
     def fit(self, y: Array, z: Array, bandwidths: Array | None = None) -> ConditionalKDE:
         """Store the samples (N, K) and (N, L); bandwidths (K+L,) given or from the rule of thumb."""
@@ -212,18 +215,21 @@ class ConditionalKDE:
         min_neighbours-th nearest sample lies within linear_correction_reach * sqrt(d_max)
         (reach 1: conditionals that are not extrapolated): farther out the fit extrapolates
         along directions its neighbours do not vary in (other shapes, other push directions).
-        A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
+        Only the dimensions linear_correction_dims of Z are moved (None: all); the others keep
+        the samples' values. A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
         """
+        dims = slice(None) if self.linear_correction_dims is None else list(self.linear_correction_dims)
         k = min(self.linear_correction_neighbours, self.n_samples)
         _, near = self.tree_.query(q, k=k)
         near = np.atleast_1d(near)
         ys = self.y_[near] / self.h_y_
-        zs = self.z_[near]
+        zs = self.z_[near][:, dims]
         yc = ys - ys.mean(0)
         gram = yc.T @ yc + self.linear_correction_ridge * np.eye(ys.shape[1])
-        slope = np.linalg.solve(gram, yc.T @ (zs - zs.mean(0)))  # (K, L)
-        moved = z + (q - self.y_[idx] / self.h_y_) @ slope
-        return np.clip(moved, zs.min(0), zs.max(0))
+        slope = np.linalg.solve(gram, yc.T @ (zs - zs.mean(0)))  # (K, len(dims))
+        moved = z.copy()
+        moved[:, dims] = np.clip(z[:, dims] + (q - self.y_[idx] / self.h_y_) @ slope, zs.min(0), zs.max(0))
+        return moved
 
     # State for model files.
 
@@ -249,4 +255,5 @@ class ConditionalKDE:
             "linear_correction_neighbours": self.linear_correction_neighbours,
             "linear_correction_ridge": self.linear_correction_ridge,
             "linear_correction_reach": self.linear_correction_reach,
+            "linear_correction_dims": self.linear_correction_dims,
         }

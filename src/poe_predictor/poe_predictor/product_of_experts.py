@@ -24,6 +24,7 @@ from numba import njit
 from poe_predictor import representation as rep
 from poe_predictor.differential_evolution import differential_evolution
 from poe_predictor.experts import (
+    GLOBAL_CORRECTION_MOTIONS,
     Expert,
     ExpertTerm,
     LocalExpert,
@@ -192,7 +193,11 @@ class PoEPredictor:
     training trials of the experiments' training pools; session 8, results/README.md: poe E_av
     off -> on, Exp. 1 (80 trials) 0.165 -> 0.102, Exp. 2 (60) 0.419 -> 0.419, Exp. 3 (60)
     0.346 -> 0.207, Exp. 4 (60) 0.392 -> 0.389; reach 1 / 2 / unlimited gave Exp. 3 0.300 / 0.241 /
-    0.226 and Exp. 4 0.387 / 0.384 / 0.465); population, generations,
+    0.226 and Exp. 4 0.387 / 0.384 / 0.465); linear_correction_motion ("planar", the default, or
+    "full", session 8's: which dimensions of the object's motion the correction moves, see
+    experts.GLOBAL_CORRECTION_MOTIONS; the planar motion varies smoothly with the push, the tilt
+    jumps where a flap topples or falls back, and a fit across that jump toppled flaps that the
+    samples kept upright); population, generations,
     de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
     best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
@@ -229,6 +234,7 @@ class PoEPredictor:
         linear_correction_neighbours: int = 128,
         linear_correction_ridge: float = 10.0,
         linear_correction_reach: float = 3.0,
+        linear_correction_motion: str = "planar",
         population: int = 24,
         generations: int = 12,
         de_factor: float = 0.5,
@@ -255,6 +261,7 @@ class PoEPredictor:
         self.linear_correction_neighbours = linear_correction_neighbours
         self.linear_correction_ridge = linear_correction_ridge
         self.linear_correction_reach = linear_correction_reach
+        self.linear_correction_motion = linear_correction_motion
         self.population = population
         self.generations = generations
         self.de_factor = de_factor
@@ -284,6 +291,7 @@ class PoEPredictor:
         "linear_correction_neighbours",
         "linear_correction_ridge",
         "linear_correction_reach",
+        "linear_correction_motion",
         "population",
         "generations",
         "de_factor",
@@ -327,6 +335,12 @@ class PoEPredictor:
         experts[0].kde.linear_correction_neighbours = self.linear_correction_neighbours  # the global expert
         experts[0].kde.linear_correction_ridge = self.linear_correction_ridge
         experts[0].kde.linear_correction_reach = self.linear_correction_reach
+        if self.linear_correction_motion not in GLOBAL_CORRECTION_MOTIONS:
+            raise ValueError(
+                f"linear_correction_motion: expected one of {sorted(GLOBAL_CORRECTION_MOTIONS)}, "
+                f"got {self.linear_correction_motion!r}"
+            )
+        experts[0].kde.linear_correction_dims = GLOBAL_CORRECTION_MOTIONS[self.linear_correction_motion]
         for expert in experts:
             if isinstance(expert, ShapeExpert):
                 expert.kde.bandwidth_scale = self.shape_bandwidth_scale
@@ -558,9 +572,10 @@ class PoEPredictor:
     def from_state(cls, arrays: dict[str, Array], meta: dict) -> PoEPredictor:
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
-        # Files written before local_inputs and linear_correction_neighbours existed hold the
-        # thesis' local expert and an uncorrected global expert.
-        before = {"local_inputs": "patch", "linear_correction_neighbours": 0}
+        # Files written before local_inputs, linear_correction_neighbours and
+        # linear_correction_motion existed hold the thesis' local expert, an uncorrected global
+        # expert and a correction of the full motion.
+        before = {"local_inputs": "patch", "linear_correction_neighbours": 0, "linear_correction_motion": "full"}
         predictor = cls(**{**before, **meta.get("hyper_parameters", {})})
         predictor.shape_kind_ = str(meta["shape_kind"])
         predictor.experts_ = predictor._make_experts()

@@ -130,6 +130,26 @@ def test_linear_correction_interpolates_between_samples_and_stays_in_their_range
     assert np.array_equal(kde.condition(far).z, far_plain.z)
 
 
+def test_linear_correction_moves_only_the_dimensions_it_is_given():
+    # Z = (3 Y1 - Y2, Y1 + Y2) on the two clusters of the test above: with dims (1,) the first
+    # motion keeps the cluster's copies and the second moves onto its line at the query.
+    rng = np.random.default_rng(5)
+    y = np.column_stack([rng.choice([-1.0, 1.0], 400) + rng.normal(scale=0.02, size=400), rng.uniform(0, 1, 400)])
+    z = np.column_stack([3.0 * y[:, 0] - y[:, 1], y[:, 0] + y[:, 1]])
+    kde = ConditionalKDE(bandwidth_scale=0.3, d_max=64.0, min_neighbours=8).fit(y, z)
+    query = np.array([0.2, 0.5])
+    plain = kde.condition(query)
+    kde.linear_correction_neighbours, kde.linear_correction_ridge = 200, 1e-6
+    both = kde.condition(query)
+    kde.linear_correction_dims = (1,)
+    second = kde.condition(query)
+    assert np.array_equal(second.z[:, 0], plain.z[:, 0])
+    assert second.z[:, 1] == pytest.approx(np.full(len(second.z), 0.2 + 0.5), abs=1e-3)
+    assert np.allclose(second.z[:, 1], both.z[:, 1])
+    assert np.array_equal(second.weights, plain.weights)
+    assert kde.get_params()["linear_correction_dims"] == (1,)
+
+
 def test_weighted_samples_sampling_matches_density():
     rng = np.random.default_rng(3)
     ws = WeightedSamples(np.array([[0.0], [1.0]]), np.array([0.25, 0.75]), np.array([0.1]))

@@ -61,6 +61,11 @@ def test_registry_names_every_method():
         predictor_class("nope")
 
 
+def test_an_unknown_correction_motion_is_rejected_by_name(train_trials):
+    with pytest.raises(ValueError, match="linear_correction_motion: expected one of"):
+        make_predictor("poe", linear_correction_motion="tilt").fit(train_trials[:5])
+
+
 def test_poe_predicts_held_out_pushes_below_the_bound(poe_model, test_trials):
     assert len(test_trials) >= 3
     errors, travels = [], []
@@ -97,13 +102,17 @@ def test_save_load_gives_identical_predictions(poe_model, test_trials, tmp_path)
     assert loaded.get_params() == poe_model.get_params()
 
 
-@pytest.mark.parametrize(("name", "value_before"), [("local_inputs", "patch"), ("linear_correction_neighbours", 0)])
+@pytest.mark.parametrize(
+    ("name", "value_before"),
+    [("local_inputs", "patch"), ("linear_correction_neighbours", 0), ("linear_correction_motion", "full")],
+)
 def test_a_model_file_from_before_a_hyper_parameter_loads_with_the_behaviour_of_then(
     name, value_before, train_trials, test_trials, tmp_path
 ):
     # Model files written before local_inputs existed hold local experts of the thesis' 4-D
-    # inputs, those from before linear_correction_neighbours an uncorrected global expert: they
-    # load with that behaviour, not with today's default.
+    # inputs, those from before linear_correction_neighbours an uncorrected global expert, those
+    # from before linear_correction_motion a correction of the full motion: they load with that
+    # behaviour, not with today's default.
     from poe_predictor.model_io import META_KEY
 
     model = make_predictor("poe", generations=6, **{name: value_before}).fit(train_trials[:30])

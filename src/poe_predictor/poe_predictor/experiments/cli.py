@@ -80,6 +80,19 @@ def write_figures(out: Path, summary: dict, methods_run: dict[int, list[str]], t
     return written
 
 
+def run_labels(sources: list[str]) -> list[str]:
+    """Each run directory's shortest trailing path that no other source shares (run8/e1, run9/e1)."""
+    parts = [Path(source).resolve().parts for source in sources]
+    labels = []
+    for mine in parts:
+        for depth in range(1, len(mine) + 1):
+            tail = mine[-depth:]
+            if all(other == mine or other[-depth:] != tail for other in parts):
+                break
+        labels.append("/".join(tail))
+    return labels
+
+
 def merge(sources: list[str], out: Path) -> int:
     """Combine the results.json of several runs (later ones win per experiment and method) into one
     table.csv, table.md, results.json and the bar/curve plots (renders stay in their run directories)."""
@@ -87,7 +100,7 @@ def merge(sources: list[str], out: Path) -> int:
     methods_run: dict[int, list[str]] = {}
     notes: dict[int, list[str]] = {}
     runs = []
-    for source in sources:
+    for source, label in zip(sources, run_labels(sources)):
         path = Path(source) / "results.json"
         try:
             payload = json.loads(path.read_text())
@@ -104,7 +117,7 @@ def merge(sources: list[str], out: Path) -> int:
                 if method not in methods_run.setdefault(exp_id, []):
                     methods_run[exp_id].append(method)
         for exp_key, lines in payload.get("notes", {}).items():
-            notes.setdefault(int(exp_key), []).extend(f"{Path(source).name}: {line}" for line in lines)
+            notes.setdefault(int(exp_key), []).extend(f"{label}: {line}" for line in lines)
     for cells in (c for methods in summary.values() for c in methods.values()):
         for cell in cells.values():
             for key in ("E_av", "E_f"):
