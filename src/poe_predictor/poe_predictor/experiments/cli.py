@@ -63,19 +63,32 @@ def _settings(exp_id: int, args: argparse.Namespace) -> dict:
     return {"folds": folds, "train_trials": n_train, "test_trials": n_test, "methods": methods}
 
 
-def write_figures(out: Path, summary: dict, methods_run: dict[int, list[str]], thesis: dict) -> list[str]:
-    """The bar and curve plots of FIGURES whose experiments are in methods_run; returns the file names."""
+def write_figures(
+    out: Path,
+    summary: dict,
+    methods_run: dict[int, list[str]],
+    thesis: dict,
+    drawn: dict[str, bool] | None = None,
+    fresh: set[int] | None = None,
+) -> list[str]:
+    """The bar and curve plots of FIGURES whose experiments are in methods_run; returns the file names.
+
+    With drawn (figure name -> written, kept between calls) and fresh (the experiments whose
+    results are new), only the figures showing a fresh experiment are drawn again.
+    """
+    drawn = {} if drawn is None else drawn
     written = []
     for name, (title, exps, kind) in FIGURES.items():
         present = tuple(e for e in exps if e in methods_run)
         if not present:
             continue
         path = out / f"{name}.png"
-        if kind == "curve":
-            ok = plots.curve_figure(path, title, summary, present[0], methods_run, thesis)
-        else:
-            ok = plots.bar_figure(path, title, summary, present, methods_run, thesis)
-        if ok:
+        if fresh is None or name not in drawn or fresh & set(present):
+            if kind == "curve":
+                drawn[name] = plots.curve_figure(path, title, summary, present[0], methods_run, thesis)
+            else:
+                drawn[name] = plots.bar_figure(path, title, summary, present, methods_run, thesis)
+        if drawn[name]:
             written.append(path.name)
     return written
 
@@ -164,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
     methods_run: dict[int, list[str]] = {}
     timings: dict[int, float] = {}
     outputs_final = False  # the outputs on disk say "complete"
+    drawn: dict[str, bool] = {}  # plots and renders written so far (each drawn again only when its results change)
     for exp_id in ids:
         exp = EXPERIMENTS[exp_id]
         start = time.perf_counter()
@@ -234,14 +248,16 @@ def run(args: argparse.Namespace) -> int:
         )
         pending = ids[ids.index(exp_id) + 1 :]
         elapsed = time.perf_counter() - wall_start
-        write_outputs(out, args, commit, jobs, elapsed, settings, notes, methods_run, all_results, pending)
+        write_outputs(
+            out, args, commit, jobs, elapsed, settings, notes, methods_run, all_results, pending, drawn, {exp_id}
+        )
         outputs_final = not pending
         log(f"experiment {exp_id}: done, outputs so far in {out} ({len(pending)} experiment(s) to go)")
     shutil.rmtree(model_dir, ignore_errors=True)
     shutil.rmtree(store.directory, ignore_errors=True)
     if not outputs_final:  # the last experiments were skipped (or none ran): say the run is complete
         elapsed = time.perf_counter() - wall_start
-        write_outputs(out, args, commit, jobs, elapsed, settings, notes, methods_run, all_results)
+        write_outputs(out, args, commit, jobs, elapsed, settings, notes, methods_run, all_results, None, drawn, set())
     failed = sum(1 for r in all_results if r["error"])
     print((out / "table.md").read_text())
     print(
@@ -262,23 +278,31 @@ def write_outputs(
     methods_run: dict[int, list[str]],
     all_results: list[dict],
     pending: list[int] | None = None,
+    drawn: dict[str, bool] | None = None,
+    fresh: set[int] | None = None,
 ) -> list[str]:
     """table.csv, table.md, results.json, the plots and renders of the experiments run so far
-    (pending: the experiments still to run, recorded in results.json while the run goes on)."""
+    (pending: the experiments still to run, recorded in results.json while the run goes on;
+    drawn and fresh: see write_figures, here for the renders too)."""
+    drawn = {} if drawn is None else drawn
     summary = report.aggregate(all_results)
     thesis = report.thesis_results()
     rows = report.table_rows(summary, methods_run)
     report.write_table(out, rows, notes)
-    written = write_figures(out, summary, methods_run, thesis)
+    written = write_figures(out, summary, methods_run, thesis, drawn, fresh)
     renders = {}
     for exp_id in methods_run:
-        panels = []
-        for res in all_results:
-            if res["experiment"] == exp_id and res.get("render"):
-                e_av = next((t["E_av"] for t in res["per_trial"] if t["name"] == res["render"]["trial"]), float("nan"))
-                panels.append({**res["render"], "method": res["method"], "E_av": e_av})
         path = out / f"exp{exp_id}_prediction.png"
-        if plots.render_prediction(path, f"Experiment {exp_id}: {EXPERIMENTS[exp_id].title}", panels):
+        if fresh is None or path.name not in drawn or exp_id in fresh:
+            panels = []
+            for res in all_results:
+                if res["experiment"] == exp_id and res.get("render"):
+                    trial = res["render"]["trial"]
+                    e_av = next((t["E_av"] for t in res["per_trial"] if t["name"] == trial), float("nan"))
+                    panels.append({**res["render"], "method": res["method"], "E_av": e_av})
+            title = f"Experiment {exp_id}: {EXPERIMENTS[exp_id].title}"
+            drawn[path.name] = plots.render_prediction(path, title, panels)
+        if drawn[path.name]:
             written.append(path.name)
             renders[exp_id] = path.name
     payload = {
