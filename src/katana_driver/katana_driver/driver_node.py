@@ -146,18 +146,19 @@ class KatanaDriverNode(Node):
         state = self.link.state
         if state is None or time.monotonic() - state.stamp > 0.5:
             return  # no fresh encoder reading (link down): publish nothing rather than stale positions
-        if self._previous is not None and state.stamp <= self._previous[0]:
+        if self._previous is not None and state.sampled <= self._previous[0]:
             return  # no new encoder reading since the last message
         msg = JointState()
-        # Stamped with the time the reading arrived, not the time this timer fired: under load the
-        # timer runs late, and a publish-time stamp would pair old positions with a later time.
-        age = Duration(seconds=time.monotonic() - state.stamp)
+        # Stamped with the time the firmware took the reading (its tick count on the host clock),
+        # not the time it arrived or this timer fired: under load both run late, and a late stamp
+        # pairs old positions with a later time.
+        age = Duration(seconds=time.monotonic() - state.sampled)
         msg.header.stamp = (self.get_clock().now() - age).to_msg()
         msg.name = list(JOINT_NAMES)
         msg.position = state.positions.tolist()
         if self._previous is not None:
-            msg.velocity = ((state.positions - self._previous[1]) / (state.stamp - self._previous[0])).tolist()
-        self._previous = (state.stamp, state.positions)
+            msg.velocity = ((state.positions - self._previous[1]) / (state.sampled - self._previous[0])).tolist()
+        self._previous = (state.sampled, state.positions)
         self._joint_pub.publish(msg)
 
     def _on_stop(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

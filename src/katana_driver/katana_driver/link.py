@@ -33,6 +33,7 @@ log = logging.getLogger("katana_driver.link")
 @dataclass(frozen=True)
 class FirmwareState:
     stamp: float  # time.monotonic() when received
+    sampled: float  # time.monotonic() when the firmware took the reading (FirmwareClock)
     tick: int
     status: int
     exec_seg_id: int
@@ -47,6 +48,41 @@ class FirmwareState:
     @property
     def status_name(self) -> str:
         return proto.STATUS_NAMES.get(self.status, f"status {self.status}")
+
+
+class FirmwareClock:
+    """Host (monotonic) time of the firmware's quanta, from the tick count of its STATE replies.
+
+    A reading arrives some latency after the firmware took it: the transmission, plus however long
+    this process was not scheduled. Arrival minus tick time is the clock offset plus that latency,
+    so the smallest value over the last `window_s` estimates the offset (a sliding minimum: a
+    late reading moves nothing; a firmware that skipped quanta, or a drifting clock, is followed
+    within `window_s`). A tick count that goes backwards (firmware restart, wrap) starts afresh.
+    """
+
+    def __init__(self, window_s: float = 1.0, tick_s: float = TICK_S) -> None:
+        self.window_s = window_s
+        self.tick_s = tick_s
+        self._offsets: deque[tuple[float, float]] = deque()  # (arrival, offset), offsets increasing
+        self._last_tick: int | None = None
+
+    def reset(self) -> None:
+        self._offsets.clear()
+        self._last_tick = None
+
+    def sample_time(self, tick: int, arrival: float) -> float:
+        """Estimated monotonic time of quantum `tick`, for a reading that arrived at `arrival`."""
+        if self._last_tick is not None and tick < self._last_tick:
+            self.reset()
+        self._last_tick = tick
+        firmware_time = tick * self.tick_s
+        offset = arrival - firmware_time
+        while self._offsets and self._offsets[-1][1] >= offset:
+            self._offsets.pop()
+        self._offsets.append((arrival, offset))
+        while self._offsets[0][0] < arrival - self.window_s:
+            self._offsets.popleft()
+        return min(arrival, firmware_time + self._offsets[0][1])
 
 
 @dataclass
@@ -128,6 +164,7 @@ class KatanaLink:
         self.on_state = on_state
         self.on_fault = on_fault
         self.stats = LinkStats()
+        self._clock = FirmwareClock()
         self.capacity = 16
         self.last_error = ""
         self._ser: serial.SerialBase | None = None
@@ -333,6 +370,7 @@ class KatanaLink:
             return False
         self._ser = ser
         self._decoder.reset()
+        self._clock.reset()  # a new connection may be a restarted firmware
         try:
             with contextlib.suppress(Exception):
                 ser.reset_input_buffer()
@@ -561,6 +599,7 @@ class KatanaLink:
             self._exec_id = msg.exec_seg_id
         state = FirmwareState(
             stamp=now,
+            sampled=self._clock.sample_time(msg.tick, now),
             tick=msg.tick,
             status=msg.status,
             exec_seg_id=msg.exec_seg_id,
