@@ -1,6 +1,7 @@
 """scripts/check_colcon_install.py, the check `make colcon` runs after the colcon build (the build
 itself runs in `make colcon`, not here: CI runs both, and building twice cost the suite 1.5 min)."""
 
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -15,12 +16,7 @@ def run_check(install: Path) -> subprocess.CompletedProcess:
 
 def complete_install(install: Path) -> None:
     """The files a colcon install of src/ holds that the check looks at."""
-    sys.path.insert(0, str(CHECK.parent))
-    try:
-        from check_colcon_install import missing_files
-    finally:
-        sys.path.remove(str(CHECK.parent))
-    for path in missing_files(install):
+    for path in runpy.run_path(str(CHECK))["missing_files"](install):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text("")
 
@@ -38,6 +34,8 @@ def test_an_empty_install_is_refused_naming_every_executable(tmp_path):
     ]:
         assert str(tmp_path / exe) in result.stderr, exe
     assert "push_interfaces/msg/ObjectShape.msg" in result.stderr
+    assert result.stderr.count("package.xml") == 8  # every package, push_interfaces among them
+    assert str(tmp_path / "push_interfaces/share/push_interfaces/package.xml") in result.stderr
 
 
 def test_a_complete_install_passes_and_one_missing_executable_fails(tmp_path):
