@@ -144,15 +144,16 @@ class TrajectoryExecutor:
         """(segment id, position, velocity) at the first boundary >= margin ahead in `active`."""
         if not active.owns(state.exec_seg_id):
             return None
-        k = active._index[state.exec_seg_id]
-        lag_ticks = (time.monotonic() - state.stamp) / TICK_S
-        ahead = active.segments.durations[k] - state.elapsed_ticks - lag_ticks
-        margin = self.replace_margin_s / TICK_S
-        while ahead < margin:
-            k += 1
-            if k >= len(active.seg_ids):
-                return None
-            ahead += active.segments.durations[k]
+        # The reading is as old as the time since the firmware took it (its tick), not since it arrived.
+        k = replacement_boundary(
+            active.segments.durations,
+            active._index[state.exec_seg_id],
+            state.elapsed_ticks,
+            time.monotonic() - state.sampled,
+            self.replace_margin_s,
+        )
+        if k is None:
+            return None
         q, v = active.segments.end_state(k)
         return active.seg_ids[k], q, v
 
@@ -182,6 +183,25 @@ class TrajectoryExecutor:
         with self._lock:
             if self._active is not None:
                 self._active.finish(False, reason)
+
+
+def replacement_boundary(
+    durations: np.ndarray, index: int, elapsed_ticks: float, age_s: float, margin_s: float
+) -> int | None:
+    """Index of the first segment whose end lies at least margin_s ahead of the firmware now.
+
+    The firmware was `elapsed_ticks` into segment `index` when it took a reading `age_s` ago, so it
+    is that much further on now. None when no boundary of the trajectory is that far ahead.
+    """
+    ahead = float(durations[index]) - elapsed_ticks - max(age_s, 0.0) / TICK_S
+    margin = margin_s / TICK_S
+    k = index
+    while ahead < margin:
+        k += 1
+        if k >= len(durations):
+            return None
+        ahead += float(durations[k])
+    return k
 
 
 def _prefix_start(t, p, v, q0, v0, tolerance: float, names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
