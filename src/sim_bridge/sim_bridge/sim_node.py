@@ -188,11 +188,21 @@ def make_node():
 
 def run(node) -> None:
     """The simulation loop: services, one quantum, publishing, real-time pacing."""
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    try:
+        _loop(node, executor)
+    finally:
+        # Destroy the executor's SIGINT guard condition now, while the context lives: left to the
+        # garbage collector during the KeyboardInterrupt it crashed the process (SIGSEGV) at exit.
+        executor.shutdown(timeout_sec=0.0)
+
+
+def _loop(node, executor) -> None:
+    import rclpy
+
     wall0 = time.monotonic()
     sim0 = node.cell.time_s
     while rclpy.ok():
