@@ -183,6 +183,7 @@ def record(out: Path, topics: list[str], duration: float | None, compress: bool 
     except ExternalShutdownException:
         pass
     counts = recorder.close()
+    executor.shutdown(timeout_sec=0.0)  # its SIGINT guard condition goes while the context lives (sim_node)
     node.destroy_node()
     rclpy.try_shutdown()
     for topic, n in sorted(counts.items()):
