@@ -132,3 +132,18 @@ def test_aggregate_means_and_failures():
     rows = report.table_rows(summary, {1: ["global", "lwpr"]})
     assert rows[0]["thesis_E_av"] == pytest.approx(0.0203)
     assert np.isnan(rows[1]["E_av"]) and rows[1]["_errors"] == ["fold 0: ValueError: no"]
+
+
+def test_physics_constants_are_the_experiments_own():
+    # Thesis Sec. 6.3: C_* tuned to the data predicted (reality in Exps. 8, 9); defaults elsewhere.
+    reality = runner.plan_units(EXPERIMENTS[9], "train", 20, "test", 20, 2, ["physics_poe:low_t", "poe"])[0]
+    nominal = runner.plan_units(EXPERIMENTS[5], "train", 20, "test", 20, 2, ["physics_poe:low_t"])[0]
+    tuned = runner.predictor_params(reality[0], METHODS["physics_poe:low_t"])
+    assert tuned["weights"]["finger_friction"] > 0.0 and tuned["weights"]["penetration"] == 1000.0
+    assert tuned["temperature"] == METHODS["physics_poe:low_t"].params["temperature"]
+    assert "weights" not in runner.predictor_params(nominal[0], METHODS["physics_poe:low_t"])
+    assert "weights" not in runner.predictor_params(reality[1], METHODS["poe"])  # learned methods untouched
+    same_inputs = runner.Unit(**{**vars(reality[0]), "physics_weights": ()})
+    variant = METHODS["physics_poe:low_t"]
+    assert runner.model_key(same_inputs, variant) != runner.model_key(reality[0], variant)
+    assert runner.unit_key(same_inputs) != runner.unit_key(reality[0])

@@ -9,6 +9,8 @@ from a seed). At every step the object's motion q is the minimiser of the work (
 - E^g = -C_g sum_i G . (q v_t^i - v_t^i)             gravity, G = (0, 0, -1)  (Eq. 6.4)
 - E^f = C_f sum_{i in V_f} |q v_t^i - v_t^i|          sliding friction on the ground (Eq. 6.5)
 - E^r = C_r sum_{i in V_r} d_i(q v_t^i)              penetration of finger and ground (Eq. 6.6)
+- E^s = C_s |(I - n n^T)(q p - p - (a_t+1 - a_t))|    sliding of the finger on the object (not in
+  the thesis; off by default, C_s = 0)
 
 found by differential evolution (Appendix C.1; the PoE helper's vectorised DE, all candidates
 of a generation scored in one batch). Defaults of the original code (facts.md): weights
@@ -41,6 +43,15 @@ Deviations (documented; speed and robustness):
   halved on failure, polish_iterations batches), and seeded with the identity, the previous
   step's motion and the finger's translation.
 - The first step uses v_t-1 = v_t (the object starts at rest).
+- E^s is an addition (finger_friction, default 0, which leaves every energy as the thesis's): the
+  thesis's terms let the finger only push along the contact normal, so an object dragged by a
+  high-friction fingertip is out of their reach. Eq. 6.5 applied to the finger as a second moving
+  ground: p is the object's surface point nearest the finger's sphere at the end of the step
+  (taken where the object stands at its start), n the surface normal there, and the work is the
+  tangential slip of the object's material point at p against the finger's step. Active only
+  when the sphere comes within contact_distance of the surface. Its work does not depend on a
+  normal force (the energies have none), so a flap the finger topples or passes over in reality
+  can be dragged along instead (seen in about 5 % of reality pushes; experiments.definitions).
 """
 
 from __future__ import annotations
@@ -75,6 +86,7 @@ class EnergyWeights:
     gravity: float = 10.0
     friction: float = 50.0
     momentum: float = 1.0
+    finger_friction: float = 0.0  # E^s, finger sliding on the object (not in the thesis; module docstring)
 
 
 def boltzmann_log_density(energies: Array, temperature: float, normalise: bool = False) -> Array:
@@ -145,8 +157,33 @@ class SimplifiedPhysics:
         out[:, 3, 3] = 1.0
         return out
 
-    def step_energy(self, object_pose: Array, previous_pose: Array, next_finger_pose: Array):
-        """A function com_twists (P,6) -> E(q) (P,) of Eq. 6.2, equal (up to rounding) to
+    def finger_contact(
+        self, object_pose: Array, finger_pose: Array | None, next_finger_pose: Array
+    ) -> tuple[Array, Array, Array, bool]:
+        """The contact of E^s, in B_t (module docstring): (p - c, n, finger step, active). p is the
+        object's surface point nearest the finger's sphere centre at the end of the step, with the
+        object where it stands; n the outward normal there; the step a_t+1 - a_t of the sphere in
+        B_t axes; active when the sphere comes within contact_distance of the surface (never
+        without finger_pose, the finger's pose at the start of the step)."""
+        b = np.asarray(object_pose, float)
+        b_rot, b_pos = b[:3, :3], b[:3, 3]
+        end = b_rot.T @ (np.asarray(next_finger_pose, float)[:3, 3] - b_pos)
+        points, signed = self.shape.closest_surface_points(end[None])
+        point, signed = points[0], float(signed[0])
+        offset = end - point
+        length = float(np.linalg.norm(offset))
+        if finger_pose is None or length < 1e-9:
+            return point - self.com, np.zeros(3), np.zeros(3), False
+        normal = offset / length * np.sign(signed)
+        step = b_rot.T @ (np.asarray(next_finger_pose, float)[:3, 3] - np.asarray(finger_pose, float)[:3, 3])
+        active = signed - rep.FINGER_SPHERE_RADIUS <= self.contact_distance
+        return point - self.com, normal, step, bool(active)
+
+    def step_energy(
+        self, object_pose: Array, previous_pose: Array, next_finger_pose: Array, finger_pose: Array | None = None
+    ):
+        """A function com_twists (P,6) -> E(q) (P,) of Eq. 6.2 (plus E^s when finger_pose, the
+        finger's pose at the start of the step, is given), equal (up to rounding) to
         step_terms(...)(body_motions(com_twists))["energy"], evaluated by one compiled kernel
         (_fused_step_energies; the DE calls it with small batches, so numpy's per-operation cost
         dominated). Everything is computed in B_t about the centre of mass: a body point v moves by
@@ -170,10 +207,13 @@ class SimplifiedPhysics:
         plate_offsets = plate_offsets - com @ plate_axes
         corners_c = self.vertices - com  # (V,3)
         corner_base = float(up @ com + b_pos[2])
-        # C_a, C_g, C_f / N, C_r: the per-particle sums of Eqs. 6.3-6.5 are means (module docstring).
-        weights = np.array([w_.momentum, w_.gravity, w_.friction / len(self.particles), w_.penetration])
+        contact_c, normal, finger_step, active = self.finger_contact(b, finger_pose, next_finger_pose)
+        # C_a, C_g, C_f / N, C_r: the per-particle sums of Eqs. 6.3-6.5 are means (module docstring); C_s.
+        weights = np.array([w_.momentum, w_.gravity, w_.friction / len(self.particles), w_.penetration, 0.0])
+        if active:
+            weights[4] = w_.finger_friction
         tables = (centroid_c, back, up, ground_c, finger_c, self.finger_radii, plate_axes, plate_offsets)
-        tables += (plate_half, corners_c, corner_base, weights)
+        tables += (plate_half, corners_c, corner_base, contact_c, normal, finger_step, weights)
 
         def energy(com_twists: Array) -> Array:
             x = np.ascontiguousarray(np.atleast_2d(np.asarray(com_twists, dtype=float)))
@@ -216,10 +256,13 @@ class SimplifiedPhysics:
         """E(q) of Eq. 6.2 for candidate body motions (P,4,4) -> (P,)."""
         return self.terms(object_pose, previous_pose, next_finger_pose, body_motions)["energy"]
 
-    def step_terms(self, object_pose: Array, previous_pose: Array, next_finger_pose: Array):
+    def step_terms(
+        self, object_pose: Array, previous_pose: Array, next_finger_pose: Array, finger_pose: Array | None = None
+    ):
         """A function body_motions (P,4,4) -> work terms, with everything fixed within the step
         precomputed. The sums of Eqs. 6.3 and 6.4 are linear in the particles, so they are
-        evaluated exactly on the particles' centroid; Eq. 6.5 only on the particles of V_f."""
+        evaluated exactly on the particles' centroid; Eq. 6.5 only on the particles of V_f; E^s
+        (finger_friction) only when finger_pose is given."""
         w = self.weights
         b = np.asarray(object_pose, float)
         n = len(self.particles)
@@ -234,6 +277,8 @@ class SimplifiedPhysics:
         finger_in_b = rb.transform_points(rb.transform_inverse(b), finger_world)  # (F,3) in B_t
         radii = self.finger_radii
         shape = self.shape
+        contact_c, normal, finger_step, active = self.finger_contact(b, finger_pose, next_finger_pose)
+        contact = contact_c + self.com
 
         def terms(body_motions: Array) -> dict[str, Array]:
             m = np.asarray(body_motions, float)
@@ -256,12 +301,20 @@ class SimplifiedPhysics:
             corner_z = np.einsum("pj,vj->pv", rot[:, 2, :], self.vertices) + pos[:, 2:3]
             ground = np.maximum(-corner_z, 0.0).sum(axis=-1)
             penetration = finger + ground
+            if active:  # E^s: tangential slip of the object's point under the finger against the finger
+                slip = m[:, :3, :3] @ contact + m[:, :3, 3] - contact - finger_step
+                slip = slip - np.outer(slip @ normal, normal)
+                finger_slide = np.sqrt(np.einsum("pi,pi->p", slip, slip))
+            else:
+                finger_slide = np.zeros(len(m))
             total = w.momentum * accel + w.gravity * gravity + w.friction * friction + w.penetration * penetration
+            total = total + w.finger_friction * finger_slide
             return {
                 "momentum": accel,
                 "gravity": gravity,
                 "friction": friction,
                 "penetration": penetration,
+                "finger_friction": finger_slide,
                 "energy": total,
             }
 
@@ -282,6 +335,9 @@ def _fused_step_energies(
     plate_half: Array,
     corners_c: Array,
     corner_base: float,
+    contact_c: Array,
+    contact_normal: Array,
+    finger_step: Array,
     weights: Array,
 ) -> Array:
     """E(q) (P,) of Eq. 6.2 for twists (P,6) about the centre of mass, one candidate at a time
@@ -352,7 +408,19 @@ def _fused_step_energies(
         for c in range(len(corners_c)):
             z = up_rot0 * corners_c[c, 0] + up_rot1 * corners_c[c, 1] + up_rot2 * corners_c[c, 2] + base
             below += max(-z, 0.0)
-        energies[p] = total + weights[3] * (penetration + below)
+        total += weights[3] * (penetration + below)
+        # E^s (weights[4] = 0 when the finger is not in contact): slip of the point under the finger.
+        if weights[4] != 0.0:
+            x, y, z = contact_c[0], contact_c[1], contact_c[2]
+            s0 = r00 * x + r01 * y + r02 * z + t0 - finger_step[0]
+            s1 = r10 * x + r11 * y + r12 * z + t1 - finger_step[1]
+            s2 = r20 * x + r21 * y + r22 * z + t2 - finger_step[2]
+            along = s0 * contact_normal[0] + s1 * contact_normal[1] + s2 * contact_normal[2]
+            s0 -= along * contact_normal[0]
+            s1 -= along * contact_normal[1]
+            s2 -= along * contact_normal[2]
+            total += weights[4] * np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        energies[p] = total
     return energies
 
 
@@ -490,7 +558,7 @@ class _PhysicsRollout:
         rng: np.random.Generator,
         product: Any,
     ) -> StepResult:
-        step_energy = physics.step_energy(b, b_prev, a1)
+        step_energy = physics.step_energy(b, b_prev, a1, a)
         com_to_body = rb.adjoint(physics.com_frame)  # body twist = Ad_{T_c} (twist about the COM)
 
         def expert_log_density(body_twists: Array) -> Array:

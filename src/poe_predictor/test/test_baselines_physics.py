@@ -16,6 +16,7 @@ from test_baselines_data import box_pushes, static_errors  # noqa: E402
 
 from poe_predictor.metrics import evaluate_predictor
 from poe_predictor.physics import (
+    EnergyWeights,
     PhysicsPoEPredictor,
     PhysicsPredictor,
     SimplifiedPhysics,
@@ -72,6 +73,52 @@ def test_fused_step_energy_equals_the_work_terms():
         fused = physics.step_energy(b, b_prev, finger)(twists)
         assert np.abs(reference).max() > 1.0  # penetrating candidates are among them
         np.testing.assert_allclose(fused, reference, rtol=1e-12, atol=1e-12)
+        # With the finger sliding on the object (E^s): the finger touches the object's surface.
+        physics.weights = EnergyWeights(finger_friction=7.0)
+        surface, _ = shape.closest_surface_points(np.array([[0.0, -0.2, 0.02]]))
+        touch = b[:3, :3] @ (surface[0] + [0.0, -0.015, 0.0]) + b[:3, 3]
+        finger_prev = rb.make_transform(np.eye(3), touch + [-0.004, -0.003, 0.001])
+        finger = rb.make_transform(np.eye(3), touch)
+        assert physics.finger_contact(b, finger_prev, finger)[3]
+        terms = physics.step_terms(b, b_prev, finger, finger_prev)(physics.body_motions(twists))
+        fused = physics.step_energy(b, b_prev, finger, finger_prev)(twists)
+        assert terms["finger_friction"].min() > 0.0
+        np.testing.assert_allclose(fused, terms["energy"], rtol=1e-12, atol=1e-12)
+
+
+def test_finger_sliding_work_is_the_tangential_slip_under_the_finger():
+    physics = SimplifiedPhysics(BOX, num_particles=50, weights=EnergyWeights(finger_friction=5.0), seed=0)
+    b = rb.pose_vector_to_matrix(BOX_POSE)
+    start = rb.make_transform(np.eye(3), [0.0, 0.30 - 0.015 - 0.002, 0.05])
+    end = rb.make_transform(np.eye(3), [0.004, 0.30 - 0.015, 0.05])  # 4 mm along the face, 2 mm towards it
+    point, normal, step, active = physics.finger_contact(b, start, end)
+    assert active
+    np.testing.assert_allclose(point + physics.com, [0.004, -0.05, 0.0], atol=1e-12)
+    np.testing.assert_allclose(normal, [0.0, -1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(step, [0.004, 0.002, 0.0], atol=1e-12)
+    terms = physics.step_terms(b, b, end, start)
+    still = terms(np.eye(4)[None])
+    assert still["finger_friction"][0] == pytest.approx(0.004)  # the normal 2 mm do not count
+    along = terms(rb.make_transform(np.eye(3), [0.004, 0.0, 0.0])[None])
+    assert along["finger_friction"][0] == pytest.approx(0.0, abs=1e-12)
+    pushed = terms(rb.make_transform(np.eye(3), [0.0, 0.002, 0.0])[None])
+    assert pushed["finger_friction"][0] == pytest.approx(0.004)
+    assert physics.step_terms(b, b, end)(np.eye(4)[None])["finger_friction"][0] == 0.0  # no start pose
+    far = rb.make_transform(np.eye(3), [0.0, 0.30 - 0.015 - 0.01, 0.05])
+    assert not physics.finger_contact(b, start, far)[3]  # 1 cm off the face
+
+
+def test_finger_sliding_work_drags_the_box_along_an_oblique_push():
+    # The finger pushes the box's -y face while moving along +x too: without E^s the box only
+    # gives way along the face's normal; with it, it is dragged along x as well.
+    stamps, fingers = straight_finger(0.30 - 0.015 - 0.005, 0.08, 30)
+    fingers[:, 0] = np.linspace(0.0, 0.04, len(fingers))
+    plain = PhysicsPredictor(seed=0).predict(BOX, BOX_POSE, stamps, fingers).object_poses
+    dragged = PhysicsPredictor(seed=0, weights={**vars(EnergyWeights()), "finger_friction": 20.0})
+    poses = dragged.predict(BOX, BOX_POSE, stamps, fingers).object_poses
+    assert plain[-1, 1] - BOX_POSE[1] > 0.05 and poses[-1, 1] - BOX_POSE[1] > 0.05
+    assert abs(plain[-1, 0]) < 0.005
+    assert poses[-1, 0] > 0.015
 
 
 def test_finger_penetration_is_measured_from_the_geometry():

@@ -31,6 +31,12 @@ Method names are the predictor CLI's `--method` names; a ":variant" suffix names
 hyper-parameter variant (physics_poe:low_t / :high_t = the Boltzmann temperature of Eq. 6.7).
 `sim_nominal` is not a learned predictor: the nominal physics engine's own trajectory for the
 same push (Experiment 9, Fig. 5.28's blue wire frame).
+
+The simplified physics's constants C_* are set per experiment (`physics_weights`), as the thesis
+did: "manually tuned to match the real data" in Experiments 8 and 9 (Sec. 6.3.2), to the
+simulator in 4 and 5 (Sec. 6.3.3). Here the simulator's experiments keep the original code's
+defaults (facts.md), and the reality ones add the finger-friction work E^s (physics module),
+tuned by hand on a tuning pool of reality ground truth (mixed, seed 41), never on a test pool.
 """
 
 from __future__ import annotations
@@ -79,6 +85,7 @@ class Experiment:
     figures: tuple[str, ...] = ()
     notes: str = ""
     allow_other_kind: bool = False  # the test objects are of another kind than the training ones
+    physics_weights: tuple[tuple[str, float], ...] = ()  # C_* of the simplified physics (module docstring)
 
 
 # Temperatures of the Boltzmann density (Eq. 6.7) relative to the energy scale of the simplified
@@ -113,6 +120,13 @@ _CORE = ("global", "poe", "lwpr")
 MIXED = TrialPool("mixed")
 # "The real cell": reality physics seen through the camera and the vision tracker.
 TRACKED_REALITY_MIXED = TrialPool("mixed", physics="reality", tracked=True)
+# C_* for the reality cell, over the original defaults: the finger-friction work E^s. On 200 reality
+# pushes with ground truth (mixed, seed 41, not a test pool) the physics alone (low T) has E_av
+# 0.361 +- 0.015 without it and 0.290 / 0.286 / 0.302 / 0.304 with finger_friction 3 / 5 / 8 / 10
+# (+- 0.03-0.05: a few pushes that topple the flap in reality are dragged along instead).
+REALITY_PHYSICS_WEIGHTS = (("finger_friction", 5.0),)
+REALITY_PHYSICS_NOTE = "simplified physics: C_* tuned to reality (finger_friction 5, the others the defaults)"
+
 TRACKED_NOTE = (
     "reality poses are the vision tracker's (pushcell track, {}x{} camera, initialised from the first image), "
     "used as the ground truth the predictions are scored against, as the thesis did with its real robot"
@@ -203,7 +217,8 @@ EXPERIMENTS: dict[int, Experiment] = {
             trials=1000,  # 9/10 of 1000 = 900 training trials per fold
             sizes=(9, 90, 900),
             figures=("fig_5_24", "fig_6_2"),
-            notes=TRACKED_NOTE + "; training poses are tracked too",
+            notes=TRACKED_NOTE + "; training poses are tracked too; " + REALITY_PHYSICS_NOTE,
+            physics_weights=REALITY_PHYSICS_WEIGHTS,
         ),
         Experiment(
             9,
@@ -218,8 +233,9 @@ EXPERIMENTS: dict[int, Experiment] = {
             notes=(
                 "training poses are the nominal simulator's ground truth; test: " + TRACKED_NOTE + "; sim_nominal = "
                 "the nominal trial with the same seed and index (same sampled push, nominal physics), not a replay "
-                "of the recorded finger poses"
+                "of the recorded finger poses; " + REALITY_PHYSICS_NOTE
             ),
+            physics_weights=REALITY_PHYSICS_WEIGHTS,
         ),
     ]
 }

@@ -49,6 +49,7 @@ class Unit:
     render_trial: int  # index into test_idx whose poses are returned for the picture, -1 = none
     allow_other_kind: bool = False  # predict test objects of another kind than the training's (Exp. 5)
     model_dir: str = ""  # where fitted models are shared between units ("" = never saved)
+    physics_weights: tuple[tuple[str, float], ...] = ()  # the experiment's C_* for the simplified physics
 
 
 def plan_units(
@@ -105,6 +106,7 @@ def plan_units(
                         render_trial=0 if fold == 0 and size == eff[-1] else -1,
                         allow_other_kind=experiment.allow_other_kind,
                         model_dir=model_dir,
+                        physics_weights=experiment.physics_weights,
                     )
                 )
     return units, eff
@@ -208,11 +210,24 @@ class UnitStore:
         self._record()
 
 
+PHYSICS_METHODS = ("physics", "physics_poe")
+
+
+def predictor_params(unit: Unit, variant: MethodVariant) -> dict[str, Any]:
+    """The variant's hyper-parameters, with the experiment's C_* for the simplified physics."""
+    params = dict(variant.params)
+    if variant.method in PHYSICS_METHODS and unit.physics_weights:
+        from poe_predictor.physics import EnergyWeights
+
+        params["weights"] = asdict(EnergyWeights()) | dict(unit.physics_weights)
+    return params
+
+
 def model_key(unit: Unit, variant: MethodVariant) -> str:
     """What determines a fitted model: method, hyper-parameters, seed, training pool and trials."""
     document = {
         "method": variant.method,
-        "params": variant.params,
+        "params": predictor_params(unit, variant),
         "seed": unit.seed,
         "train": Path(unit.train_dir).name,
         "train_count": unit.train_count,
@@ -229,7 +244,7 @@ def fitted_predictor(unit: Unit, variant: MethodVariant, train_pool: list) -> tu
             return load_model(path, expected_method=variant.method), True
         except ModelFormatError:
             pass  # e.g. a half-written file of a crashed run: fit again
-    predictor = make_predictor(variant.method, seed=unit.seed, **variant.params).fit(
+    predictor = make_predictor(variant.method, seed=unit.seed, **predictor_params(unit, variant)).fit(
         [train_pool[i] for i in unit.train_idx]
     )
     if path is not None:
