@@ -7,6 +7,13 @@ pixel centres at integer coordinates). pybullet's view matrix is OpenGL (camera 
 Intrinsics of ER_TINY_RENDERER (toolchain.md, verified in test_camera.py by projecting known 3-D
 points and unprojecting the depth buffer): fx = fy = P[0,0] W / 2 (= P[1,1] H / 2), cx = W / 2,
 cy = H / 2 - 1, no distortion.
+
+The static table is drawn once: a frame of a CellWorld is its moving bodies drawn with the table
+hidden (alpha 0, which the tiny renderer skips), laid over the cached image of the table alone
+wherever their depth is nearer. That is the z-buffer test the full scene would make, so the frame
+is the same image (test_camera.py compares them pixel by pixel), and the table, most of the
+pixels, costs nothing per frame: about 4 ms instead of 20 ms at 320x240 here. Not with shadows
+(the table would have to show the moving bodies' shadows).
 """
 
 from __future__ import annotations
@@ -81,6 +88,7 @@ class TableCamera:
         self.noise_std = float(noise_std)
         self.blur_sigma = float(blur_sigma)
         self.shadows = bool(shadows)
+        self._table_image: tuple | None = None  # (table pose, rgba, depth) of the table alone
         self.rng = np.random.default_rng(seed)
         self.world_from_camera = (
             look_at(DEFAULT_EYE, DEFAULT_TARGET) if world_from_camera is None else np.asarray(world_from_camera, float)
@@ -139,8 +147,39 @@ class TableCamera:
 
     # --------------------------------------------------------------- rendering
 
-    def _raw(self, world: Any) -> tuple[Any, Any]:
+    def _raw(self, world: Any) -> tuple[Array, Array]:
+        """(rgba (H,W,4) uint8, depth buffer (H,W)) of a CellWorld, or of a bullet client's whole scene."""
         client = world.client if hasattr(world, "client") else world
+        table = getattr(world, "table_id", None)
+        if table is None or self.shadows:
+            return self._draw(client)
+        pose = client.getBasePositionAndOrientation(table)
+        if self._table_image is None or self._table_image[0] != pose:
+            self._table_image = (pose, *self._draw_table(pose))
+        _, table_rgba, table_depth = self._table_image
+        colour = client.getVisualShapeData(table)[0][7]
+        client.changeVisualShape(table, -1, rgbaColor=(0.0, 0.0, 0.0, 0.0))
+        try:
+            rgba, depth = self._draw(client)
+        finally:
+            client.changeVisualShape(table, -1, rgbaColor=colour)
+        nearer = depth < table_depth
+        return np.where(nearer[..., None], rgba, table_rgba), np.where(nearer, depth, table_depth)
+
+    def _draw_table(self, pose: tuple) -> tuple[Array, Array]:
+        """The image of the table alone at pose (position, quaternion), in a scene of its own."""
+        from pybullet_utils.bullet_client import BulletClient
+
+        from sim_bridge.world import add_table
+
+        scene = BulletClient(connection_mode=pybullet.DIRECT)
+        try:
+            scene.resetBasePositionAndOrientation(add_table(scene), *pose)
+            return self._draw(scene)
+        finally:
+            scene.disconnect()
+
+    def _draw(self, client: Any) -> tuple[Array, Array]:
         _w, _h, rgba, depth, _seg = client.getCameraImage(
             self.width,
             self.height,
@@ -150,7 +189,8 @@ class TableCamera:
             shadow=1 if self.shadows else 0,
             flags=pybullet.ER_NO_SEGMENTATION_MASK,
         )
-        return rgba, depth
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
+        return rgba, np.asarray(depth).reshape(self.height, self.width)
 
     def render(self, world: Any) -> np.ndarray:
         """rgb8 image (H, W, 3) uint8 of a CellWorld (or a bullet client), noise/blur applied."""

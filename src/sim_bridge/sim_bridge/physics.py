@@ -22,8 +22,10 @@ from dataclasses import asdict, dataclass, replace
 # `pushcell sim version` prints it. 1: pools without a recorded version; 2: contact ERP 0.2
 # (was 1.0), finger limited to 40 N and 0.5 m/s (was 200 N, unlimited speed); 3: REALITY a real
 # sheet-metal flap on a real table (friction, centre of mass); 4: every batch push runs along
-# one world direction (scenarios.Scenario.push_yaw: Bullet's friction is anisotropic in world axes).
-SIM_VERSION = 4
+# one world direction (scenarios.Scenario.push_yaw: Bullet's friction is anisotropic in world axes);
+# 5: camera frames drawn over a cached image of the table (camera.py; the physics and every pose
+# are version 4's, the images differ from a whole-scene render in about one pixel per 180 frames).
+SIM_VERSION = 5
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,13 @@ def urdf_path() -> Path:
     return Path(__file__).resolve().parents[1] / "urdf" / "katana_6m180.urdf"
 
 
+def add_table(client: BulletClient) -> int:
+    """The table (a static box, its top at z = 0) in a client; its body id."""
+    col = client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS)
+    vis = client.createVisualShape(pybullet.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS, rgbaColor=TABLE_RGBA)
+    return client.createMultiBody(0.0, col, vis, basePosition=TABLE_CENTER)
+
+
 @dataclass
 class SpawnedObject:
     shape: ObjectShape
@@ -111,9 +118,7 @@ class CellWorld:
         )
         c.setGravity(0.0, 0.0, -s.gravity)
         self.steps = 0
-        col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS)
-        vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS, rgbaColor=TABLE_RGBA)
-        self.table_id = c.createMultiBody(0.0, col, vis, basePosition=TABLE_CENTER)
+        self.table_id = add_table(c)
         c.changeDynamics(self.table_id, -1, lateralFriction=s.table_friction, restitution=s.restitution)
         self.arm_id: int | None = None
         self.finger_id: int | None = None

@@ -83,3 +83,37 @@ def test_bad_camera_parameters_are_refused():
         TableCamera(0, 480)
     with pytest.raises(ValueError, match="fov"):
         TableCamera(vertical_fov_deg=0.0)
+
+
+def test_frames_over_the_cached_table_image_match_the_whole_scene():
+    from pushcell_common import rigid_body as rb
+    from pushcell_common.shapes import ObjectShape
+
+    world = CellWorld()
+    cam = TableCamera(320, 240)
+    resting = 0.004  # the standard polyflap's body frame above the table when it lies on its flange
+    world.spawn_object(ObjectShape.standard_polyflap(), rb.make_transform(np.eye(3), [0.0, 0.35, resting]))
+    rng = np.random.default_rng(5)
+    table_colour = world.client.getVisualShapeData(world.table_id)[0][7]
+    differing = frames_with_object = 0
+    for _ in range(12):
+        yaw = rng.uniform(-np.pi, np.pi)
+        pose = rb.make_transform(rb.so3_exp([0.0, 0.0, yaw]), [rng.uniform(-0.1, 0.1), rng.uniform(0.3, 0.4), resting])
+        world.set_object_pose(pose)
+        world.set_finger_pose(rb.make_transform(np.eye(3), pose[:3, 3] + [0.0, -0.06, 0.03]), teleport=True)
+        whole_rgba, whole_depth = cam._draw(world.client)  # the table drawn with everything else
+        rgba, depth = cam._raw(world)
+        frames_with_object += int((np.abs(whole_rgba.astype(int) - cam._table_image[1]).sum(-1) > 0).sum() > 200)
+        differing += int(np.any(rgba != whole_rgba, axis=-1).sum())
+        np.testing.assert_allclose(depth, whole_depth, atol=1e-6)
+        assert world.client.getVisualShapeData(world.table_id)[0][7] == table_colour  # the table is shown again
+    assert frames_with_object == 12
+    # The same z-buffer test: at most a pixel where object and table depths tie (bottom edges).
+    assert differing <= 12, differing
+    table_image = cam._table_image
+    cam.render(world)
+    assert cam._table_image is table_image  # drawn once
+    world.client.resetBasePositionAndOrientation(world.table_id, [0.0, 0.3, -0.03], [0.0, 0.0, 0.0, 1.0])
+    cam.render(world)
+    assert cam._table_image is not table_image  # a moved table is drawn anew
+    world.close()
