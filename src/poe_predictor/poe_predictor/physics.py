@@ -207,7 +207,8 @@ class SimplifiedPhysics:
         plate_offsets = plate_offsets - com @ plate_axes
         corners_c = self.vertices - com  # (V,3)
         corner_base = float(up @ com + b_pos[2])
-        contact_c, normal, finger_step, active = self.finger_contact(b, finger_pose, next_finger_pose)
+        sliding = finger_pose if w_.finger_friction else None  # C_s = 0: no contact to find
+        contact_c, normal, finger_step, active = self.finger_contact(b, sliding, next_finger_pose)
         # C_a, C_g, C_f / N, C_r: the per-particle sums of Eqs. 6.3-6.5 are means (module docstring); C_s.
         weights = np.array([w_.momentum, w_.gravity, w_.friction / len(self.particles), w_.penetration, 0.0])
         if active:
