@@ -5,7 +5,10 @@ object), push_wall_s (median wall time of one 10 s push with control and samplin
 realtime_factor (10 s / push_wall_s), bag_write_s (one trial bag), deterministic (two runs of
 the same trial bitwise equal, and equal to the same trial made by a --jobs worker process),
 trials_per_s with --jobs J (default 2) and with 1 job (the baseline of the speed-up, measured in
-the same run), minutes_per_1000_trials at --jobs J.
+the same run), minutes_per_1000_trials at --jobs J; camera_frame_ms (a 320x240 frame over the
+cached table image, at the poses of a push), camera_whole_scene_ms (the same frames with the table
+drawn every time, the baseline measured in the same run), camera_speedup and
+camera_pixels_differing (per frame, between the two).
 """
 
 from __future__ import annotations
@@ -19,8 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from pushcell_common.rigid_body import pose_vector_to_matrix
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import read_trial
+from sim_bridge.camera import TableCamera
 from sim_bridge.pushes import (
     generate_pushes,
     plan_contact_push,
@@ -45,6 +50,35 @@ def _steps_per_s(steps: int) -> float:
         start = time.perf_counter()
         world.step(steps)
         return steps / (time.perf_counter() - start)
+
+
+def _camera_figures(frames: int) -> dict:
+    """Frame times over the cached table image and of the whole scene, at a push's poses."""
+    shape = ObjectShape.standard_polyflap()
+    spec = sample_trial(get_scenario("mixed"), shape, 0, 0)
+    camera = TableCamera(320, 240)
+    cached = whole = 0.0
+    differing = 0
+    with CellWorld() as world:
+        result = simulate_push(world, spec.shape, spec.object_pose, spec.plan)
+        picks = np.linspace(0, len(result.object_poses) - 1, frames).astype(int)
+        camera.render(world)  # draws the table image once, outside the timing
+        for i in picks:
+            world.set_object_pose(pose_vector_to_matrix(result.object_poses[i]))
+            world.set_finger_pose(pose_vector_to_matrix(result.finger_poses[i]), teleport=True)
+            start = time.perf_counter()
+            rgba, _ = camera.draw(world)
+            cached += time.perf_counter() - start
+            start = time.perf_counter()
+            whole_rgba, _ = camera.draw_scene(world.client)
+            whole += time.perf_counter() - start
+            differing += int(np.any(rgba != whole_rgba, axis=-1).sum())
+    return {
+        "camera_frame_ms": round(cached / frames * 1000.0, 2),
+        "camera_whole_scene_ms": round(whole / frames * 1000.0, 2),
+        "camera_speedup": round(whole / cached, 2),
+        "camera_pixels_differing": round(differing / frames, 3),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         "trials_per_s_1job": round(base_count / wall_1, 3),
         "speedup_vs_1job": round((trials / wall_j) / (base_count / wall_1), 3),
         "minutes_per_1000_trials": round(1000.0 / (trials / wall_j) / 60.0, 2),
+        **_camera_figures(30 if args.quick else 150),
         "targets": {"realtime_factor": ">= 20", "deterministic": True, "minutes_per_1000_trials": "< 10"},
     }
     print(json.dumps(figures))

@@ -147,12 +147,12 @@ class TableCamera:
 
     # --------------------------------------------------------------- rendering
 
-    def _raw(self, world: Any) -> tuple[Array, Array]:
+    def draw(self, world: Any) -> tuple[Array, Array]:
         """(rgba (H,W,4) uint8, depth buffer (H,W)) of a CellWorld, or of a bullet client's whole scene."""
         client = world.client if hasattr(world, "client") else world
         table = getattr(world, "table_id", None)
         if table is None or self.shadows:
-            return self._draw(client)
+            return self.draw_scene(client)
         pose = client.getBasePositionAndOrientation(table)
         if self._table_image is None or self._table_image[0] != pose:
             self._table_image = (pose, *self._draw_table(pose))
@@ -160,7 +160,7 @@ class TableCamera:
         colour = client.getVisualShapeData(table)[0][7]
         client.changeVisualShape(table, -1, rgbaColor=(0.0, 0.0, 0.0, 0.0))
         try:
-            rgba, depth = self._draw(client)
+            rgba, depth = self.draw_scene(client)
         finally:
             client.changeVisualShape(table, -1, rgbaColor=colour)
         nearer = depth < table_depth
@@ -175,11 +175,13 @@ class TableCamera:
         scene = BulletClient(connection_mode=pybullet.DIRECT)
         try:
             scene.resetBasePositionAndOrientation(add_table(scene), *pose)
-            return self._draw(scene)
+            return self.draw_scene(scene)
         finally:
             scene.disconnect()
 
-    def _draw(self, client: Any) -> tuple[Array, Array]:
+    def draw_scene(self, client: Any) -> tuple[Array, Array]:
+        """(rgba (H,W,4) uint8, depth buffer (H,W)) of everything in a bullet client, the table
+        included (the baseline the cached table image is measured against)."""
         _w, _h, rgba, depth, _seg = client.getCameraImage(
             self.width,
             self.height,
@@ -194,7 +196,7 @@ class TableCamera:
 
     def render(self, world: Any) -> np.ndarray:
         """rgb8 image (H, W, 3) uint8 of a CellWorld (or a bullet client), noise/blur applied."""
-        rgba, _ = self._raw(world)
+        rgba, _ = self.draw(world)
         rgb = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3])
         if self.blur_sigma > 0:
             rgb = cv2.GaussianBlur(rgb, (0, 0), self.blur_sigma)
@@ -205,7 +207,7 @@ class TableCamera:
 
     def render_depth(self, world: Any) -> np.ndarray:
         """Metric depth along the optical axis (H, W) float64 (m)."""
-        _, depth = self._raw(world)
+        _, depth = self.draw(world)
         d = np.asarray(depth, dtype=float).reshape(self.height, self.width)
         n, f = self.near, self.far
         return f * n / (f - (f - n) * d)

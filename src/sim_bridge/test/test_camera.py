@@ -101,8 +101,8 @@ def test_frames_over_the_cached_table_image_match_the_whole_scene():
         pose = rb.make_transform(rb.so3_exp([0.0, 0.0, yaw]), [rng.uniform(-0.1, 0.1), rng.uniform(0.3, 0.4), resting])
         world.set_object_pose(pose)
         world.set_finger_pose(rb.make_transform(np.eye(3), pose[:3, 3] + [0.0, -0.06, 0.03]), teleport=True)
-        whole_rgba, whole_depth = cam._draw(world.client)  # the table drawn with everything else
-        rgba, depth = cam._raw(world)
+        whole_rgba, whole_depth = cam.draw_scene(world.client)  # the table drawn with everything else
+        rgba, depth = cam.draw(world)
         frames_with_object += int((np.abs(whole_rgba.astype(int) - cam._table_image[1]).sum(-1) > 0).sum() > 200)
         differing += int(np.any(rgba != whole_rgba, axis=-1).sum())
         np.testing.assert_allclose(depth, whole_depth, atol=1e-6)
