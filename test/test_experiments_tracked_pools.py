@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from object_tracker import TRACKER_VERSION
 from poe_predictor.experiments import trials
 from poe_predictor.experiments.definitions import EXPERIMENTS, TrialPool
 from pushcell_common.trial_bag import find_trial_bags, load_trials, read_trial
@@ -49,12 +50,12 @@ def test_ensure_pool_renders_tracks_and_caches_a_tracked_pool(tmp_path):
     lines: list[str] = []
     directory = trials.ensure_pool(pool, 2, cache=tmp_path, jobs=1, log=lines.append)
     assert directory.name == trials.pool_dir_name(pool, 2, trials.simulator_version(), trials.tracker_version())
-    assert trials.tracker_version() == "1"
+    assert trials.tracker_version() == str(TRACKER_VERSION)
     assert [p.name for p in tmp_path.iterdir()] == [directory.name]  # the images are gone
     assert any(line.startswith("tracking:") for line in lines)
     meta = json.loads((directory / "pushes.json").read_text())
     assert meta["physics"] == "reality" and meta["tracking"]["camera"]["width"] == 320
-    assert meta["tracking"]["pos_err_mm_mean"] < 3.0 and meta["tracking"]["tracker_version"] == 1
+    assert meta["tracking"]["pos_err_mm_mean"] < 3.0 and meta["tracking"]["tracker_version"] == TRACKER_VERSION
     loaded = load_trials(directory)
     assert len(loaded) == 2 and all(t.has_object_trajectory for t in loaded)
     for bag in find_trial_bags(directory):

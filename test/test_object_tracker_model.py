@@ -85,3 +85,23 @@ def test_fit_pose_recovers_a_perturbation_with_outliers():
         _, ia, ib = np.intersect1d(common, p.index, return_indices=True)
         fitted, _, _ = fit_pose(cam, fitted, model.points[common[ia]], targets[ia], p.normals[ib], iterations=8)
     assert np.linalg.norm(fitted[:3, 3] - truth[:3, 3]) < 5e-4
+
+
+def test_fit_pose_restricted_to_a_basis_moves_only_along_it():
+    cam = Camera.from_camera_info({"width": 640, "height": 480, "k": K})
+    model = EdgeModel(ObjectShape("box", (0.06, 0.08, 0.05), 0.1))
+    truth = make_transform(se3_exp([0, 0, 0, 0.4, 0.3, 0.2])[:3, :3], [0.01, 0.02, 0.6])
+    start = se3_exp(np.array([0.004, -0.003, 0.0, 0.0, 0.0, 0.0])) @ truth  # a translation off
+    start = start @ make_transform(se3_exp([0, 0, 0, 0.0, 0.0, 0.01])[:3, :3], [0, 0, 0])  # and a turn
+    proj_true = project_samples(model, cam, truth)
+    proj = project_samples(model, cam, start)
+    common, a, b = np.intersect1d(proj_true.index, proj.index, return_indices=True)
+    translations = np.eye(6)[:, :3]  # twists (v, 0): the fit may not rotate
+    fitted, residuals, weights = fit_pose(
+        cam, start, model.points[common], proj_true.pixels[a], proj.normals[b], iterations=8, basis=translations
+    )
+    np.testing.assert_array_equal(fitted[:3, :3], start[:3, :3])
+    assert np.linalg.norm(fitted[:3, 3] - truth[:3, 3]) < 0.5 * np.linalg.norm(start[:3, 3] - truth[:3, 3])
+    assert residuals.shape == weights.shape == (len(common),) and weights.max() <= 1.0
+    free, _, _ = fit_pose(cam, start, model.points[common], proj_true.pixels[a], proj.normals[b], iterations=8)
+    assert not np.allclose(free[:3, :3], start[:3, :3])  # without the basis it turns

@@ -1,5 +1,7 @@
 """Model-based 6-DoF visual tracker of the pushed object."""
 
 # Raised whenever tracking the same images would give other poses: cached tracked trial pools are
-# keyed by it (`pushcell track --version` prints it, pushes.json records it).
-TRACKER_VERSION = 1
+# keyed by it (`pushcell track --version` prints it, pushes.json records it). 2: the pose fit's
+# Gauss-Newton compiled (edges._gauss_newton: the same steps, which may stop one iteration apart
+# at the convergence tolerance).
+TRACKER_VERSION = 2

@@ -16,9 +16,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from object_tracker.model import Camera, EdgeModel
-from pushcell_common.rigid_body import Array, se3_exp
+from pushcell_common.rigid_body import Array
+from pushcell_common.rigid_body_compiled import se3_exp_into
 
 
 @dataclass
@@ -174,56 +176,159 @@ def fit_pose(
     basis: Array | None = None,
     table: TablePrior | None = None,
 ) -> tuple[Array, Array, Array]:
-    """Robust Gauss-Newton on se(3) of point-to-line distances.
+    """Robust Gauss-Newton on se(3) of point-to-line distances (step 3 of the module docstring).
 
     basis: optional (6, k) matrix; the update is restricted to twists basis @ a (camera frame),
     e.g. motions on the table plane for an object at rest.
     table: optional contact prior, one extra residual (see TablePrior).
-    Returns (camera_from_body, residuals (N,) at the result, weights (N,)).
+    Returns (camera_from_body, residuals (N,) at the result, weights (N,)). The iterations run in
+    one compiled kernel (_gauss_newton): numpy's per-operation cost on a few hundred points made
+    this half of the tracker's time.
     """
-    pose = camera_from_body.copy()
-    fx, fy = camera.K[0, 0], camera.K[1, 1]
-    weights = np.ones(len(body_points))
-    residuals = np.zeros(len(body_points))
+    pose = np.array(camera_from_body, dtype=float)
     if len(body_points) < 6:
-        return pose, residuals, np.zeros(len(body_points))
-    for _ in range(iterations):
-        xc = body_points @ pose[:3, :3].T + pose[:3, 3]
-        x, y, z = xc[:, 0], xc[:, 1], np.maximum(xc[:, 2], 1e-6)
-        u = np.column_stack([fx * x / z + camera.K[0, 2], fy * y / z + camera.K[1, 2]])
-        residuals = np.sum(normals * (u - targets), axis=1)
-        scale = max(1.4826 * float(np.median(np.abs(residuals))), min_scale)
-        weights = tukey_weights(residuals, scale)
-        if weights.sum() < 6:
-            break
-        # d r / d X = n^T d pi / d X; d X / d xi = [I, -[X]x] (left perturbation).
-        a = normals[:, 0] * fx / z
-        b = normals[:, 1] * fy / z
-        c = -(a * x + b * y) / z
-        jx = np.column_stack([a, b, c])  # (N, 3)
-        jw = np.cross(xc, jx)  # n^T J_pi (-[X]x) = (X x jx)^T
-        jac = np.column_stack([jx, jw])
-        jw_jac = jac * weights[:, None]
-        h = jac.T @ jw_jac
-        g = jw_jac.T @ residuals
-        if table is not None:
-            row = table.row(pose, weights.sum())
-            if row is not None:
-                j_t, r_t, w_t = row
-                h += w_t * np.outer(j_t, j_t)
-                g += w_t * j_t * r_t
-        if basis is not None:
-            h = basis.T @ h @ basis
-            g = basis.T @ g
-        dim = h.shape[0]
-        h += np.eye(dim) * (1e-9 + 1e-6 * np.trace(h) / dim)
-        delta = -np.linalg.solve(h, g)
-        if basis is not None:
-            delta = basis @ delta
-        pose = se3_exp(delta) @ pose
-        if np.linalg.norm(delta[:3]) < 1e-6 and np.linalg.norm(delta[3:]) < 1e-5:
-            break
+        return pose, np.zeros(len(body_points)), np.zeros(len(body_points))
+    k = camera.K
+    if table is None:
+        vertices, table_params = np.zeros((0, 3)), np.zeros(3)
+    else:
+        vertices = np.ascontiguousarray(table.vertices, dtype=float)
+        table_params = np.array([table.px_per_m, table.weight_fraction, table.release])
+    world_from_camera = np.ascontiguousarray(table.world_from_camera if table is not None else np.eye(4), dtype=float)
+    pose, weights = _gauss_newton(
+        np.array([k[0, 0], k[1, 1], k[0, 2], k[1, 2]], dtype=float),
+        pose,
+        np.ascontiguousarray(body_points, dtype=float),
+        np.ascontiguousarray(targets, dtype=float),
+        np.ascontiguousarray(normals, dtype=float),
+        int(iterations),
+        float(min_scale),
+        np.ascontiguousarray(np.eye(6) if basis is None else basis, dtype=float),
+        np.ascontiguousarray((np.eye(6) if basis is None else basis).T, dtype=float),
+        vertices,
+        world_from_camera,
+        table_params,
+    )
     xc = body_points @ pose[:3, :3].T + pose[:3, 3]
     u = camera.project(xc)
     residuals = np.sum(normals * (u - targets), axis=1)
     return pose, residuals, weights
+
+
+@njit(cache=True)
+def _gauss_newton(
+    intrinsics: Array,
+    pose: Array,
+    points: Array,
+    targets: Array,
+    normals: Array,
+    iterations: int,
+    min_scale: float,
+    basis: Array,
+    basis_t: Array,
+    vertices: Array,
+    world_from_camera: Array,
+    table_params: Array,
+) -> tuple[Array, Array]:
+    """fit_pose's iterations: (pose, Tukey weights of the last iteration). The rows of the normal
+    equations are summed point by point; basis is (6, k) (the identity for a free twist), basis_t
+    its transpose;
+    vertices (V, 3) and table_params (px_per_m, weight_fraction, release) are TablePrior's (no
+    vertices: no prior)."""
+    fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
+    n = len(points)
+    residuals = np.zeros(n)
+    weights = np.ones(n)
+    jac = np.zeros((n, 6))
+    rot = np.empty((3, 3))
+    trans = np.empty(3)
+    dim = basis.shape[1]
+    for _ in range(iterations):
+        for i in range(n):
+            p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
+            x = pose[0, 0] * p0 + pose[0, 1] * p1 + pose[0, 2] * p2 + pose[0, 3]
+            y = pose[1, 0] * p0 + pose[1, 1] * p1 + pose[1, 2] * p2 + pose[1, 3]
+            z_raw = pose[2, 0] * p0 + pose[2, 1] * p1 + pose[2, 2] * p2 + pose[2, 3]
+            z = max(z_raw, 1e-6)
+            u0 = fx * x / z + cx
+            u1 = fy * y / z + cy
+            residuals[i] = normals[i, 0] * (u0 - targets[i, 0]) + normals[i, 1] * (u1 - targets[i, 1])
+            # d r / d X = n^T d pi / d X; d X / d xi = [I, -[X]x] (left perturbation): rows [jx, X x jx].
+            a = normals[i, 0] * fx / z
+            b = normals[i, 1] * fy / z
+            c = -(a * x + b * y) / z
+            jac[i, 0], jac[i, 1], jac[i, 2] = a, b, c
+            jac[i, 3] = y * c - z_raw * b
+            jac[i, 4] = z_raw * a - x * c
+            jac[i, 5] = x * b - y * a
+        scale = max(1.4826 * np.median(np.abs(residuals)), min_scale)
+        bound = 4.685 * scale  # Tukey biweight, c = 4.685 scale
+        total = 0.0
+        for i in range(n):
+            r = residuals[i] / bound
+            weights[i] = (1.0 - r * r) ** 2 if abs(r) < 1.0 else 0.0
+            total += weights[i]
+        if total < 6:
+            break
+        h = np.zeros((6, 6))
+        g = np.zeros(6)
+        for i in range(n):
+            w = weights[i]
+            if w == 0.0:
+                continue
+            for r_ in range(6):
+                wj = w * jac[i, r_]
+                g[r_] += wj * residuals[i]
+                for c_ in range(6):
+                    h[r_, c_] += wj * jac[i, c_]
+        if len(vertices):  # TablePrior.row: the lowest vertex on the table plane z = 0
+            low, low_z, low_x = -1, np.inf, np.zeros(3)
+            for v in range(len(vertices)):
+                q = np.zeros(3)
+                for r_ in range(3):
+                    q[r_] = (
+                        pose[r_, 0] * vertices[v, 0]
+                        + pose[r_, 1] * vertices[v, 1]
+                        + pose[r_, 2] * vertices[v, 2]
+                        + pose[r_, 3]
+                    )
+                zw = (
+                    world_from_camera[2, 0] * q[0]
+                    + world_from_camera[2, 1] * q[1]
+                    + world_from_camera[2, 2] * q[2]
+                    + world_from_camera[2, 3]
+                )
+                if zw < low_z:
+                    low, low_z, low_x = v, zw, q
+            if low >= 0 and abs(low_z) <= table_params[2]:
+                e = world_from_camera[2, :3]
+                j_t = np.empty(6)
+                j_t[0], j_t[1], j_t[2] = e[0], e[1], e[2]
+                j_t[3] = low_x[1] * e[2] - low_x[2] * e[1]
+                j_t[4] = low_x[2] * e[0] - low_x[0] * e[2]
+                j_t[5] = low_x[0] * e[1] - low_x[1] * e[0]
+                j_t *= table_params[0]
+                w_t = table_params[1] * max(total, 1.0)
+                r_t = low_z * table_params[0]
+                for r_ in range(6):
+                    g[r_] += w_t * j_t[r_] * r_t
+                    for c_ in range(6):
+                        h[r_, c_] += w_t * j_t[r_] * j_t[c_]
+        hb = basis_t @ h @ basis
+        gb = basis_t @ g
+        damping = 1e-9 + 1e-6 * np.trace(hb) / dim
+        for d in range(dim):
+            hb[d, d] += damping
+        delta = basis @ -np.linalg.solve(hb, gb)
+        se3_exp_into(delta, rot, trans)
+        moved = np.empty((3, 4))
+        for r_ in range(3):
+            for c_ in range(4):
+                moved[r_, c_] = rot[r_, 0] * pose[0, c_] + rot[r_, 1] * pose[1, c_] + rot[r_, 2] * pose[2, c_]
+            moved[r_, 3] += trans[r_]
+        pose[:3, :] = moved
+        step_v = np.sqrt(delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2)
+        step_w = np.sqrt(delta[3] ** 2 + delta[4] ** 2 + delta[5] ** 2)
+        if step_v < 1e-6 and step_w < 1e-5:
+            break
+    return pose, weights
