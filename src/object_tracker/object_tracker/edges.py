@@ -145,24 +145,16 @@ class TablePrior:
     weight_fraction: float = 0.1  # of the summed edge weights
     release: float = 0.015
 
-    def row(self, camera_from_body: Array, edge_weight: float) -> tuple[Array, float, float] | None:
-        xc = self.vertices @ camera_from_body[:3, :3].T + camera_from_body[:3, 3]
-        rwc = self.world_from_camera[:3, :3]
-        z = xc @ rwc[2] + self.world_from_camera[2, 3]
-        low = int(np.argmin(z))
-        if abs(z[low]) > self.release:
-            return None
-        # d z / d xi = e_z^T R_wc [I, -[X]x]  (left perturbation in the camera frame)
-        a = rwc[2]
-        j = np.concatenate([a, np.cross(xc[low], a)]) * self.px_per_m
-        return j, float(z[low]) * self.px_per_m, self.weight_fraction * max(edge_weight, 1.0)
-
-
-def tukey_weights(residuals: Array, scale: float) -> Array:
-    """Tukey biweight with c = 4.685 scale."""
-    c = 4.685 * scale
-    u = residuals / c
-    return np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+    def kernel_tables(self) -> tuple[Array, Array, Array]:
+        """(vertices (V,3), world_from_camera (4,4), (px_per_m, weight_fraction, release)) for
+        _gauss_newton, which adds the row: d z / d xi = e_z^T R_wc [I, -[X]x] (left perturbation
+        in the camera frame) at the lowest vertex, weighted weight_fraction x the summed edge
+        weights (at least 1)."""
+        return (
+            np.ascontiguousarray(self.vertices, dtype=float),
+            np.ascontiguousarray(self.world_from_camera, dtype=float),
+            np.array([self.px_per_m, self.weight_fraction, self.release], dtype=float),
+        )
 
 
 def fit_pose(
@@ -189,12 +181,9 @@ def fit_pose(
     if len(body_points) < 6:
         return pose, np.zeros(len(body_points)), np.zeros(len(body_points))
     k = camera.K
-    if table is None:
-        vertices, table_params = np.zeros((0, 3)), np.zeros(3)
-    else:
-        vertices = np.ascontiguousarray(table.vertices, dtype=float)
-        table_params = np.array([table.px_per_m, table.weight_fraction, table.release])
-    world_from_camera = np.ascontiguousarray(table.world_from_camera if table is not None else np.eye(4), dtype=float)
+    twists = np.eye(6) if basis is None else np.asarray(basis, dtype=float)
+    # No vertices: no table row.
+    tables = (np.zeros((0, 3)), np.eye(4), np.zeros(3)) if table is None else table.kernel_tables()
     pose, weights = _gauss_newton(
         np.array([k[0, 0], k[1, 1], k[0, 2], k[1, 2]], dtype=float),
         pose,
@@ -203,11 +192,9 @@ def fit_pose(
         np.ascontiguousarray(normals, dtype=float),
         int(iterations),
         float(min_scale),
-        np.ascontiguousarray(np.eye(6) if basis is None else basis, dtype=float),
-        np.ascontiguousarray((np.eye(6) if basis is None else basis).T, dtype=float),
-        vertices,
-        world_from_camera,
-        table_params,
+        np.ascontiguousarray(twists),
+        np.ascontiguousarray(twists.T),
+        *tables,
     )
     xc = body_points @ pose[:3, :3].T + pose[:3, 3]
     u = camera.project(xc)
@@ -232,9 +219,9 @@ def _gauss_newton(
 ) -> tuple[Array, Array]:
     """fit_pose's iterations: (pose, Tukey weights of the last iteration). The rows of the normal
     equations are summed point by point; basis is (6, k) (the identity for a free twist), basis_t
-    its transpose;
-    vertices (V, 3) and table_params (px_per_m, weight_fraction, release) are TablePrior's (no
-    vertices: no prior)."""
+    its transpose; vertices, world_from_camera and table_params are TablePrior.kernel_tables()
+    (no vertices: no prior). Residuals are Tukey-weighted (biweight, c = 4.685 x scale, scale
+    from the median absolute residual)."""
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
     n = len(points)
     residuals = np.zeros(n)
@@ -281,7 +268,7 @@ def _gauss_newton(
                 g[r_] += wj * residuals[i]
                 for c_ in range(6):
                     h[r_, c_] += wj * jac[i, c_]
-        if len(vertices):  # TablePrior.row: the lowest vertex on the table plane z = 0
+        if len(vertices):  # TablePrior: the lowest vertex on the table plane z = 0
             low, low_z, low_x = -1, np.inf, np.zeros(3)
             for v in range(len(vertices)):
                 q = np.zeros(3)

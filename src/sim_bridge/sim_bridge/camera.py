@@ -11,9 +11,10 @@ cy = H / 2 - 1, no distortion.
 The static table is drawn once: a frame of a CellWorld is its moving bodies drawn with the table
 hidden (alpha 0, which the tiny renderer skips), laid over the cached image of the table alone
 wherever their depth is nearer. That is the z-buffer test the full scene would make, so the frame
-is the same image (test_camera.py compares them pixel by pixel), and the table, most of the
-pixels, costs nothing per frame: about 4 ms instead of 20 ms at 320x240 here. Not with shadows
-(the table would have to show the moving bodies' shadows).
+is the same image but where depths tie or a shade rounds otherwise (about one pixel in 180
+frames; test_camera.py compares them pixel by pixel). The table, most of the pixels, then costs
+nothing per frame: 4.4 ms instead of 14.9 ms at 320x240 here (`pushcell bench sim`). Not with
+shadows (the table would have to show the moving bodies' shadows).
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ class TableCamera:
         self.noise_std = float(noise_std)
         self.blur_sigma = float(blur_sigma)
         self.shadows = bool(shadows)
-        self._table_image: tuple | None = None  # (table pose, rgba, depth) of the table alone
+        self._table_image: tuple | None = None  # (table pose, rgba, depth, colour) of the table alone
         self.rng = np.random.default_rng(seed)
         self.world_from_camera = (
             look_at(DEFAULT_EYE, DEFAULT_TARGET) if world_from_camera is None else np.asarray(world_from_camera, float)
@@ -155,9 +156,8 @@ class TableCamera:
             return self.draw_scene(client)
         pose = client.getBasePositionAndOrientation(table)
         if self._table_image is None or self._table_image[0] != pose:
-            self._table_image = (pose, *self._draw_table(pose))
-        _, table_rgba, table_depth = self._table_image
-        colour = client.getVisualShapeData(table)[0][7]
+            self._table_image = (pose, *self._draw_table(pose), client.getVisualShapeData(table)[0][7])
+        _, table_rgba, table_depth, colour = self._table_image
         client.changeVisualShape(table, -1, rgbaColor=(0.0, 0.0, 0.0, 0.0))
         try:
             rgba, depth = self.draw_scene(client)
@@ -197,7 +197,7 @@ class TableCamera:
     def render(self, world: Any) -> np.ndarray:
         """rgb8 image (H, W, 3) uint8 of a CellWorld (or a bullet client), noise/blur applied."""
         rgba, _ = self.draw(world)
-        rgb = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3])
+        rgb = np.ascontiguousarray(rgba[:, :, :3])
         if self.blur_sigma > 0:
             rgb = cv2.GaussianBlur(rgb, (0, 0), self.blur_sigma)
         if self.noise_std > 0:
@@ -208,7 +208,7 @@ class TableCamera:
     def render_depth(self, world: Any) -> np.ndarray:
         """Metric depth along the optical axis (H, W) float64 (m)."""
         _, depth = self.draw(world)
-        d = np.asarray(depth, dtype=float).reshape(self.height, self.width)
+        d = depth.astype(float)
         n, f = self.near, self.far
         return f * n / (f - (f - n) * d)
 
