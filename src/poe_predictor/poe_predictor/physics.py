@@ -166,6 +166,8 @@ class SimplifiedPhysics:
         object where it stands; n the outward normal there; the step a_t+1 - a_t of the sphere in
         B_t axes; active when the sphere comes within contact_distance of the surface (never
         without finger_pose, the finger's pose at the start of the step)."""
+        if finger_pose is None:
+            return np.zeros(3), np.zeros(3), np.zeros(3), False
         b = np.asarray(object_pose, float)
         b_rot, b_pos = b[:3, :3], b[:3, 3]
         end = b_rot.T @ (np.asarray(next_finger_pose, float)[:3, 3] - b_pos)
@@ -173,7 +175,7 @@ class SimplifiedPhysics:
         point, signed = points[0], float(signed[0])
         offset = end - point
         length = float(np.linalg.norm(offset))
-        if finger_pose is None or length < 1e-9:
+        if length < 1e-9:
             return point - self.com, np.zeros(3), np.zeros(3), False
         normal = offset / length * np.sign(signed)
         step = b_rot.T @ (np.asarray(next_finger_pose, float)[:3, 3] - np.asarray(finger_pose, float)[:3, 3])
