@@ -42,12 +42,16 @@ def differential_evolution(
     crossover: float = 0.9,
     initial_population: Array | None = None,
     initial_fitness: Array | None = None,
+    run_generations: Callable[[Array, Array, Array, Array, float, Array, Array], None] | None = None,
 ) -> DEResult:
     """Minimise objective over the box [lower, upper] (Appendix C.1).
 
     initial_population (P0, n) seeds the first generation (clipped; filled up with uniform
     samples to population_size, Appendix C.1 default); initial_fitness, if given, are its
-    objective values.
+    objective values. run_generations(pop, fit, partners, masks, factor, lower, upper), if given,
+    runs all generations in place instead of the loop here (a compiled loop with the objective
+    inlined, e.g. product_of_experts._maximise_generations); it must do what the loop does, with
+    the same objective.
     """
     lower = np.asarray(lower, float)
     upper = np.asarray(upper, float)
@@ -67,29 +71,40 @@ def differential_evolution(
         evaluations = len(pop)
     p = len(pop)
     g = int(generations)
-    columns = np.arange(n)
-    rows = np.arange(p)
-    # All random numbers of the run drawn at once (the same stream for a given seed).
-    offsets = np.argpartition(rng.random((g, p, p - 1)), 2, axis=2)[:, :, :3] + 1
-    partners = (rows[None, :, None] + offsets) % p  # r1, r2, r3 mutually different and != p (Eq. C.5)
-    starts = rng.integers(0, n, (g, p))
-    if n > 1:
-        lengths = 1 + np.cumprod(rng.random((g, p, n - 1)) < crossover, axis=2).sum(axis=2)
+    partners, masks = generation_draws(rng, g, p, n, crossover)
+    if run_generations is not None:
+        run_generations(pop, fit, partners, masks, float(factor), lower, upper)
     else:
-        lengths = np.ones((g, p), int)
-    # Exponential crossover (Eq. C.6): components start, start+1, ... (mod n), length k.
-    masks = ((columns[None, None, :] - starts[:, :, None]) % n) < lengths[:, :, None]  # (g, p, n)
-    for gen in range(g):
-        cross = _crossover_vectors(pop, partners[gen], masks[gen], float(factor), lower, upper)
-        f_cross = np.asarray(objective(cross), float)
-        evaluations += p
-        _keep_better(pop, fit, cross, f_cross)
+        for gen in range(g):
+            cross = crossover_vectors(pop, partners[gen], masks[gen], float(factor), lower, upper)
+            f_cross = np.asarray(objective(cross), float)
+            keep_better(pop, fit, cross, f_cross)
+    evaluations += g * p
     best = int(np.argmin(fit))
     return DEResult(pop[best].copy(), float(fit[best]), pop, fit, evaluations)
 
 
+def generation_draws(
+    rng: np.random.Generator, generations: int, size: int, n: int, crossover: float
+) -> tuple[Array, Array]:
+    """All random numbers of a run, drawn at once (the same stream for a given seed): partners
+    (G, P, 3), r1, r2, r3 mutually different and != p (Eq. C.5), and the exponential crossover
+    masks (G, P, n) (Eq. C.6: components start, start+1, ... (mod n), a run of length k)."""
+    columns = np.arange(n)
+    rows = np.arange(size)
+    offsets = np.argpartition(rng.random((generations, size, size - 1)), 2, axis=2)[:, :, :3] + 1
+    partners = (rows[None, :, None] + offsets) % size
+    starts = rng.integers(0, n, (generations, size))
+    if n > 1:
+        lengths = 1 + np.cumprod(rng.random((generations, size, n - 1)) < crossover, axis=2).sum(axis=2)
+    else:
+        lengths = np.ones((generations, size), int)
+    masks = ((columns[None, None, :] - starts[:, :, None]) % n) < lengths[:, :, None]
+    return partners, masks
+
+
 @njit(cache=True)
-def _crossover_vectors(pop: Array, partners: Array, mask: Array, factor: float, lower: Array, upper: Array) -> Array:
+def crossover_vectors(pop: Array, partners: Array, mask: Array, factor: float, lower: Array, upper: Array) -> Array:
     """One generation's candidates (P, n): x_r1 + c (x_r2 - x_r3) (Eq. C.5) where the crossover mask
     is set, else the member (Eq. C.6), clipped to the bounds (Eq. C.2)."""
     size, n = pop.shape
@@ -107,7 +122,7 @@ def _crossover_vectors(pop: Array, partners: Array, mask: Array, factor: float, 
 
 
 @njit(cache=True)
-def _keep_better(pop: Array, fit: Array, cross: Array, f_cross: Array) -> None:
+def keep_better(pop: Array, fit: Array, cross: Array, f_cross: Array) -> None:
     """Greedy selection in place: a member is replaced by its crossover vector if that is better."""
     for i in range(len(fit)):
         if f_cross[i] < fit[i]:

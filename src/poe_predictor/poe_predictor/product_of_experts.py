@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from poe_predictor import representation as rep
-from poe_predictor.differential_evolution import differential_evolution
+from poe_predictor.differential_evolution import crossover_vectors, differential_evolution, keep_better
 from poe_predictor.experts import (
     GLOBAL_CORRECTION_MOTIONS,
     Expert,
@@ -84,12 +84,10 @@ class ProductDensity:
 
         The table is linear - ||A_k xi||^2 / 2 with linear = xi . u_ki + c_ki; the last part is the
         same for all kernels of term k, so it is left out of the exponentials and added to the
-        per-term maxima only. Loops compiled by numba, the exponentials by numpy (vectorised)."""
+        per-term maxima only. One compiled kernel (numba); it gives numpy's values (the same
+        exponentials, sums and maxima in the same order)."""
         xi = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
-        shifted, offsets = _shifted_exponents(xi, self.u_flat_t, self.c, self.starts, self.sizes)
-        e = np.exp(shifted, out=shifted)
-        total = _segment_sums_and_quadratic(e, xi, self.a_flat, self.starts, self.sizes, offsets)
-        return e, offsets, total
+        return _mixture_exponentials(xi, self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes)
 
     def term_log_densities(self, xi: Array) -> Array:
         """(P, K) log density of each term."""
@@ -99,6 +97,17 @@ class ProductDensity:
     def log_density(self, xi: Array) -> Array:
         """(P,) log product density."""
         return self.term_log_densities(xi).sum(-1)
+
+    def run_generations(
+        self, pop: Array, fit: Array, partners: Array, masks: Array, factor: float, lower: Array, upper: Array
+    ) -> None:
+        """differential_evolution's generations minimising -log_density, in one compiled loop
+        (same values: the per-term logs are summed in order, as numpy sums fewer than 8)."""
+        if self.k >= 8:
+            raise ValueError("run_generations: at most 7 terms (numpy sums 8 or more pairwise)")
+        _maximise_generations(
+            pop, fit, partners, masks, factor, lower, upper, self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes
+        )
 
     def mean_shift(self, xi: Array, steps: int) -> Array:
         """Fixed-point (EM) steps xi <- (sum_k A_k^T A_k)^-1 sum_k A_k^T sum_i r_ki zs_ki, r = responsibilities;
@@ -134,45 +143,70 @@ def _invertible_map(term: ExpertTerm) -> bool:
 
 
 @njit(cache=True)
-def _shifted_exponents(xi: Array, u_t: Array, c: Array, starts: Array, sizes: Array) -> tuple[Array, Array]:
-    """(linear = xi . u_ki + c_ki minus its maximum over term k's kernels (P,N), those maxima (P,K)):
-    the Gaussian exponents of Eq. 5.24 for the log-sum-exp of each term of Eq. 5.12."""
-    p_count, n = len(xi), len(c)
-    shifted = np.empty((p_count, n))
-    maxima = np.empty((p_count, len(starts)))
+def _mixture_exponentials(
+    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array
+) -> tuple[Array, Array, Array]:
+    """The Gaussian exponents of Eq. 5.24 for the log-sum-exp of each term of Eq. 5.12: per
+    candidate p and term k, linear = xi . u_ki + c_ki, its maximum m_pk over the term's kernels,
+    e = exp(linear - m_pk) (P,N), m_pk - ||A_k xi||^2 / 2 (P,K) and the per-term sums of e (P,K)."""
+    p_count, n, k_count = len(xi), len(c), len(starts)
+    e = np.empty((p_count, n))
+    offsets = np.empty((p_count, k_count))
+    total = np.empty((p_count, k_count))
     u0, u1, u2, u3, u4, u5 = u_t[0], u_t[1], u_t[2], u_t[3], u_t[4], u_t[5]
     for p in range(p_count):
-        row = shifted[p]
+        row = e[p]
         x0, x1, x2, x3, x4, x5 = xi[p, 0], xi[p, 1], xi[p, 2], xi[p, 3], xi[p, 4], xi[p, 5]
         for i in range(n):
             row[i] = c[i] + x0 * u0[i] + x1 * u1[i] + x2 * u2[i] + x3 * u3[i] + x4 * u4[i] + x5 * u5[i]
-        for k in range(len(starts)):
+        for k in range(k_count):
             segment = row[starts[k] : starts[k] + sizes[k]]
             mx = max8(segment)
             for i in range(len(segment)):
-                segment[i] -= mx
-            maxima[p, k] = mx
-    return shifted, maxima
-
-
-@njit(cache=True)
-def _segment_sums_and_quadratic(
-    e: Array, xi: Array, a_flat: Array, starts: Array, sizes: Array, maxima: Array
-) -> Array:
-    """Per-term sums of e (P,K); subtracts ||A_k xi||^2 / 2 from the per-term maxima (P,K) in place."""
-    p_count, k_count = len(xi), len(starts)
-    total = np.empty((p_count, k_count))
-    for p in range(p_count):
-        for k in range(k_count):
-            total[p, k] = sum8(e[p, starts[k] : starts[k] + sizes[k]])
+                segment[i] = np.exp(segment[i] - mx)
+            total[p, k] = sum8(segment)
             q = 0.0
             for r in range(6 * k, 6 * k + 6):
                 projected = 0.0
                 for j in range(6):
                     projected += a_flat[r, j] * xi[p, j]
                 q += projected * projected
-            maxima[p, k] -= 0.5 * q
-    return total
+            offsets[p, k] = mx - 0.5 * q
+    return e, offsets, total
+
+
+@njit(cache=True)
+def _negative_log_densities(xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array) -> Array:
+    """-log of the product density (Eq. 5.12) at candidates xi (P,6): -sum_k (m_pk + log sum_i e_pki)."""
+    _, offsets, total = _mixture_exponentials(xi, u_t, c, a_flat, starts, sizes)
+    out = np.empty(len(xi))
+    for p in range(len(xi)):
+        s = 0.0
+        for k in range(len(starts)):
+            s += offsets[p, k] + np.log(total[p, k])
+        out[p] = -s
+    return out
+
+
+@njit(cache=True)
+def _maximise_generations(
+    pop: Array,
+    fit: Array,
+    partners: Array,
+    masks: Array,
+    factor: float,
+    lower: Array,
+    upper: Array,
+    u_t: Array,
+    c: Array,
+    a_flat: Array,
+    starts: Array,
+    sizes: Array,
+) -> None:
+    """The generations of differential evolution (Appendix C.1) on -log product density, in place."""
+    for gen in range(len(partners)):
+        cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
+        keep_better(pop, fit, cross, _negative_log_densities(cross, u_t, c, a_flat, starts, sizes))
 
 
 class PoEPredictor:
@@ -458,6 +492,7 @@ class PoEPredictor:
             factor=self.de_factor,
             crossover=self.de_crossover,
             initial_population=init,
+            run_generations=product.run_generations if product.k < 8 else None,
         )
         order = np.argsort(result.fitness)
         members = result.population if want_modes else result.population[order[: max(self.refine_members, 1)]]

@@ -340,6 +340,37 @@ def test_product_density_is_the_sum_of_its_terms_mixture_densities():
     np.testing.assert_allclose(product.log_density(xi[3]), product.log_density(xi)[3:4], rtol=1e-14)
 
 
+def test_compiled_generations_are_the_python_loop_on_a_product():
+    # ProductDensity.run_generations (the DE loop compiled with the density inlined) must give the
+    # population and fitness of differential_evolution's own loop, to the bit.
+    rng = np.random.default_rng(12)
+    terms = []
+    for size in (3, 40, 9):
+        weights = rng.random(size)
+        conditional = WeightedSamples(rng.normal(size=(size, 6)) * 0.01, weights / weights.sum(), np.full(6, 0.004))
+        terms.append(
+            ExpertTerm(rb.adjoint(rb.make_transform(rb.so3_exp(rng.normal(size=3)), [0.0, 0.02, 0.0])), conditional)
+        )
+    product = ProductDensity(terms)
+    lo, hi = np.full(6, -0.03), np.full(6, 0.03)
+    runs = [
+        differential_evolution(
+            lambda x: -product.log_density(x),
+            lo,
+            hi,
+            np.random.default_rng(3),
+            population_size=16,
+            generations=10,
+            run_generations=compiled,
+        )
+        for compiled in (None, product.run_generations)
+    ]
+    assert np.array_equal(runs[0].population, runs[1].population)
+    assert np.array_equal(runs[0].fitness, runs[1].fitness)
+    assert runs[0].evaluations == runs[1].evaluations == 16 + 16 * 10
+    assert runs[1].fun < -product.log_density(np.zeros((1, 6)))[0]
+
+
 def test_differential_evolution_minimises_and_is_seeded():
     def rosenbrock(x):
         return (1 - x[:, 0]) ** 2 + 100 * (x[:, 1] - x[:, 0] ** 2) ** 2
