@@ -63,9 +63,10 @@ import numpy as np
 from numba import njit
 
 from poe_predictor import representation as rep
-from poe_predictor.differential_evolution import differential_evolution
+from poe_predictor.differential_evolution import crossover_vectors, differential_evolution, keep_better
 from poe_predictor.metrics import sample_volume
 from poe_predictor.prediction import Prediction, PredictionInputError, check_shape_kind, validate_push_request
+from poe_predictor.product_of_experts import negative_log_product_density
 from poe_predictor.reductions import sum8
 from pushcell_common import rigid_body as rb
 from pushcell_common.rigid_body_compiled import se3_exp_into
@@ -223,6 +224,7 @@ class SimplifiedPhysics:
             x = np.ascontiguousarray(np.atleast_2d(np.asarray(com_twists, dtype=float)))
             return _fused_step_energies(x, *tables)
 
+        energy.tables = tables  # for compiled callers (_physics_generations)
         return energy
 
     def _plate_tables(self) -> tuple[Array, Array, Array]:
@@ -428,6 +430,36 @@ def _fused_step_energies(
     return energies
 
 
+@njit(cache=True)
+def _physics_generations(
+    pop: Array,
+    fit: Array,
+    partners: Array,
+    masks: Array,
+    factor: float,
+    lower: Array,
+    upper: Array,
+    energy_tables: tuple,
+    temperature: float,
+    com_to_body: Array,
+    with_product: bool,
+    product_tables: tuple,
+) -> None:
+    """The generations of differential evolution (Appendix C.1) on E/kT - log product density
+    (Eq. 6.9; the energy alone unless with_product), in place. The same values as
+    _PhysicsRollout._solve_step's objective (the same kernels, numpy's matrix product)."""
+    for gen in range(len(partners)):
+        cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
+        cost = _fused_step_energies(cross, *energy_tables) / temperature
+        if with_product:
+            cost = cost + negative_log_product_density(cross @ com_to_body.T, *product_tables)
+        keep_better(pop, fit, cross, cost)
+
+
+# Tables of an empty product (physics alone), typed as ProductDensity.kernel_tables.
+_NO_PRODUCT = (np.zeros((6, 0)), np.zeros(0), np.zeros((0, 6)), np.zeros(0, np.int64), np.zeros(0, np.int64))
+
+
 @dataclass
 class StepResult:
     body_motion: Array  # (4,4)
@@ -541,6 +573,16 @@ class _PhysicsRollout:
                 cost = cost - expert_log_density(x @ com_to_body.T)
             return cost
 
+        run_generations = None  # the same objective, compiled (a product of fewer than 8 terms)
+        if product is None or product.k < 8:
+            product_tables = _NO_PRODUCT if product is None else product.kernel_tables()
+
+            def run_generations(pop, fit, partners, masks, factor, lower, upper):
+                _physics_generations(
+                    pop, fit, partners, masks, factor, lower, upper, step_energy.tables,
+                    float(self.temperature), com_to_body, product is not None, product_tables,
+                )  # fmt: skip
+
         finger_step = float(np.linalg.norm(a1[:3, 3] - a[:3, 3]))
         trans = 2.0 * finger_step + 0.002
         bound = np.array([trans] * 3 + [self.max_rotation] * 3)
@@ -559,6 +601,7 @@ class _PhysicsRollout:
             factor=self.de_factor,
             crossover=self.de_crossover,
             initial_population=seeds,
+            run_generations=run_generations,
         )
         if self.refine_generations > 0:  # a second DE in a box shrunk around the best (local refinement)
             width = bound * self.refine_width
@@ -572,6 +615,7 @@ class _PhysicsRollout:
                 factor=self.de_factor,
                 crossover=self.de_crossover,
                 initial_population=result.population[np.argsort(result.fitness)[: self.population_size // 2]],
+                run_generations=run_generations,
             )
         best_x, best_f = result.x, result.fun
         step = bound * self.refine_width * 0.5

@@ -105,9 +105,11 @@ class ProductDensity:
         (same values: the per-term logs are summed in order, as numpy sums fewer than 8)."""
         if self.k >= 8:
             raise ValueError("run_generations: at most 7 terms (numpy sums 8 or more pairwise)")
-        _maximise_generations(
-            pop, fit, partners, masks, factor, lower, upper, self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes
-        )
+        _maximise_generations(pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables())
+
+    def kernel_tables(self) -> tuple[Array, Array, Array, Array, Array]:
+        """(u^T, c, A, starts, sizes): the arguments of the compiled density after the candidates."""
+        return self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes
 
     def mean_shift(self, xi: Array, steps: int) -> Array:
         """Fixed-point (EM) steps xi <- (sum_k A_k^T A_k)^-1 sum_k A_k^T sum_i r_ki zs_ki, r = responsibilities;
@@ -176,7 +178,7 @@ def _mixture_exponentials(
 
 
 @njit(cache=True)
-def _negative_log_densities(xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array) -> Array:
+def negative_log_product_density(xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array) -> Array:
     """-log of the product density (Eq. 5.12) at candidates xi (P,6): -sum_k (m_pk + log sum_i e_pki)."""
     _, offsets, total = _mixture_exponentials(xi, u_t, c, a_flat, starts, sizes)
     out = np.empty(len(xi))
@@ -206,7 +208,7 @@ def _maximise_generations(
     """The generations of differential evolution (Appendix C.1) on -log product density, in place."""
     for gen in range(len(partners)):
         cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
-        keep_better(pop, fit, cross, _negative_log_densities(cross, u_t, c, a_flat, starts, sizes))
+        keep_better(pop, fit, cross, negative_log_product_density(cross, u_t, c, a_flat, starts, sizes))
 
 
 class PoEPredictor:
