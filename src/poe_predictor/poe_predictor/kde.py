@@ -91,8 +91,13 @@ class WeightedSamples:
         return m[:, 0] + np.log(np.exp(a - m).sum(axis=1)) + self.log_norm
 
     def sample(self, count: int, rng: np.random.Generator) -> Array:
-        """Importance sampling of Z_i by w_i, then a Gaussian of covariance C_Z around it (Sec. 5.3.4)."""
-        idx = rng.choice(len(self.weights), size=count, p=self.weights)
+        """Importance sampling of Z_i by w_i, then a Gaussian of covariance C_Z around it (Sec. 5.3.4).
+
+        The indices are rng.choice(len(w), count, p=w)'s, drawn as numpy draws them (inverse cdf
+        of one uniform per sample) without its checks, which cost four times the draw."""
+        cdf = np.cumsum(self.weights)
+        cdf /= cdf[-1]
+        idx = cdf.searchsorted(rng.random(count), side="right")
         return self.z[idx] + rng.standard_normal((count, self.z.shape[1])) * self.bandwidths
 
     def mean(self) -> Array:

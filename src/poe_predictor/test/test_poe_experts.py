@@ -18,6 +18,7 @@ from poe_predictor.experts import (
 )
 from poe_predictor.kde import ConditionalKDE, WeightedSamples, kde_log_density, rule_of_thumb_bandwidths
 from poe_predictor.product_of_experts import PoEPredictor, ProductDensity
+from poe_predictor.reductions import exp_shifted_in_place
 from poe_predictor.synthetic_pushes import generate_pushes
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
@@ -338,6 +339,19 @@ def test_product_density_is_the_sum_of_its_terms_mixture_densities():
     np.testing.assert_allclose(product.term_log_densities(xi), expected, rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(product.log_density(xi), expected.sum(axis=1), rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(product.log_density(xi[3]), product.log_density(xi)[3:4], rtol=1e-14)
+
+
+def test_the_vectorised_exponential_is_numpys_within_two_ulp():
+    rng = np.random.default_rng(13)
+    values = np.concatenate([-np.abs(rng.normal(scale=s, size=20000)) for s in (1e-3, 1.0, 30.0, 300.0)])
+    values = np.concatenate([values, [0.0, -707.9, -708.1, -800.0, -np.inf]])
+    shifted = values + 2.5
+    expected = np.exp(shifted - 2.5)
+    exp_shifted_in_place(shifted, 2.5)
+    normal = expected > np.exp(-708.0)
+    assert np.all(np.abs(shifted[normal] - expected[normal]) <= 2 * np.spacing(expected[normal]))
+    assert np.all(shifted[values < -708.0] == 0.0)
+    assert shifted[-5] == 1.0
 
 
 def test_compiled_generations_are_the_python_loop_on_a_product():
