@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 Array = np.ndarray
@@ -223,18 +224,12 @@ class ConditionalKDE:
         Only the dimensions linear_correction_dims of Z are moved (None: all); the others keep
         the samples' values. A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
         """
-        dims = slice(None) if self.linear_correction_dims is None else list(self.linear_correction_dims)
+        dims = np.arange(z.shape[1]) if self.linear_correction_dims is None else np.array(self.linear_correction_dims)
         k = min(self.linear_correction_neighbours, self.n_samples)
         _, near = self.tree_.query(q, k=k)
-        near = np.atleast_1d(near)
-        ys = self.y_[near] / self.h_y_
-        zs = self.z_[near][:, dims]
-        yc = ys - ys.mean(0)
-        gram = yc.T @ yc + self.linear_correction_ridge * np.eye(ys.shape[1])
-        slope = np.linalg.solve(gram, yc.T @ (zs - zs.mean(0)))  # (K, len(dims))
-        moved = z.copy()
-        moved[:, dims] = np.clip(z[:, dims] + (q - self.y_[idx] / self.h_y_) @ slope, zs.min(0), zs.max(0))
-        return moved
+        return _ridge_moved(
+            q, self.y_, self.z_, self.h_y_, np.atleast_1d(near), idx, z, dims, self.linear_correction_ridge
+        )
 
     # State for model files.
 
@@ -262,3 +257,40 @@ class ConditionalKDE:
             "linear_correction_reach": self.linear_correction_reach,
             "linear_correction_dims": self.linear_correction_dims,
         }
+
+
+@njit(cache=True)
+def _ridge_moved(
+    q: Array, y: Array, z_all: Array, h_y: Array, near: Array, idx: Array, z: Array, dims: Array, ridge: float
+) -> Array:
+    """ConditionalKDE._linear_correction's fit and move, compiled: over the samples `near`, the
+    ridge regression B of Z[:, dims] on Y / h_y (centred), then z_i[dims] + (q - y_i / h_y) B for
+    the conditional's samples idx, clipped to the range of Z[near, dims]."""
+    m, k, d = len(near), y.shape[1], len(dims)
+    ys = np.empty((m, k))
+    zs = np.empty((m, d))
+    for i in range(m):
+        for j in range(k):
+            ys[i, j] = y[near[i], j] / h_y[j]
+        for j in range(d):
+            zs[i, j] = z_all[near[i], dims[j]]
+    yc = ys - ys.sum(axis=0) / m
+    zc = zs - zs.sum(axis=0) / m
+    gram = yc.T @ yc + ridge * np.eye(k)
+    slope = np.linalg.solve(gram, yc.T @ zc)  # (K, len(dims))
+    low = np.empty(d)
+    high = np.empty(d)
+    for j in range(d):
+        low[j] = zs[:, j].min()
+        high[j] = zs[:, j].max()
+    moved = z.copy()
+    offset = np.empty(k)
+    for i in range(len(idx)):
+        for j in range(k):
+            offset[j] = q[j] - y[idx[i], j] / h_y[j]
+        for j in range(d):
+            value = z[i, dims[j]]
+            for a in range(k):
+                value += offset[a] * slope[a, j]
+            moved[i, dims[j]] = min(max(value, low[j]), high[j])
+    return moved
