@@ -33,9 +33,11 @@ import functools
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from poe_predictor import representation as rep
 from poe_predictor.kde import ConditionalKDE, WeightedSamples
+from poe_predictor.representation import FINGER_SPHERE_RADIUS
 from pushcell_common import rigid_body as rb
 from pushcell_common.shapes import ObjectShape
 
@@ -251,6 +253,27 @@ class LocalExpert(Expert):
         self._motion = value
         self._unmodelled = [i for i in range(6) if i not in LOCAL_MOTIONS[value]]
 
+    def prepare(self, context: StepContext) -> list[ExpertTerm]:
+        """One step's factor, its features from the compiled single-step kernel (the same values as
+        features() to rounding; features() where the finger's centre lies on the surface)."""
+        centers, rotations, halves = _plate_tables(context.shape)
+        unmodelled = np.zeros(6, dtype=np.bool_)
+        unmodelled[self._unmodelled] = True
+        y, motion_map, ok = _local_step_features(
+            np.ascontiguousarray(context.object_pose, dtype=float),
+            np.ascontiguousarray(context.finger_pose, dtype=float),
+            np.ascontiguousarray(context.next_finger_pose, dtype=float),
+            centers,
+            rotations,
+            halves,
+            _center_of_mass(context.shape),
+            self.inputs == "lever",
+            unmodelled,
+        )
+        if not ok:
+            return super().prepare(context)
+        return [ExpertTerm(motion_map, self.kde.condition(y))]
+
     def features(self, shape, b, a, a1):
         lf = rep.local_frames(shape, a, a1, b)
         rot_al_t = np.swapaxes(lf.a_l[:, :3, :3], -1, -2)
@@ -288,6 +311,131 @@ class ShapeExpert(Expert):
         y = rep.ground_relation_features(world)
         maps = np.broadcast_to(frame_maps, (len(b), len(frames), 6, 6))
         return y, maps
+
+
+@functools.lru_cache(maxsize=64)
+def _plate_tables(shape: ObjectShape) -> tuple[Array, Array, Array]:
+    """(centres (L,3), rotations (L,3,3), half extents (L,3)) of a shape's plates (cached per shape)."""
+    plates = shape.plates
+    return (
+        np.ascontiguousarray([p.center for p in plates], dtype=float),
+        np.ascontiguousarray([p.rotation for p in plates], dtype=float),
+        np.ascontiguousarray([p.half_extents for p in plates], dtype=float),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _center_of_mass(shape: ObjectShape) -> Array:
+    return np.asarray(shape.center_of_mass(), dtype=float)
+
+
+@njit(cache=True, inline="always")
+def _times(m: Array, v: Array) -> Array:
+    """m v for a 3x3 m (explicit: numba's @ on such small arrays goes through BLAS)."""
+    return np.array([m[i, 0] * v[0] + m[i, 1] * v[1] + m[i, 2] * v[2] for i in range(3)])
+
+
+@njit(cache=True, inline="always")
+def _transposed_times(m: Array, v: Array) -> Array:
+    """m^T v for a 3x3 m."""
+    return np.array([m[0, i] * v[0] + m[1, i] * v[1] + m[2, i] * v[2] for i in range(3)])
+
+
+@njit(cache=True)
+def _local_step_features(
+    b: Array,
+    a: Array,
+    a1: Array,
+    centers: Array,
+    rotations: Array,
+    halves: Array,
+    com: Array,
+    lever: bool,
+    unmodelled: Array,
+) -> tuple[Array, Array, bool]:
+    """LocalExpert.features for one step, compiled: (Y (4,) or (8,), the motion map
+    Ad_{(T^{B,B^l})^-1} (6,6) with unmodelled rows zeroed, ok). rep.local_frames and
+    ObjectShape.closest_surface_points written out for one point; ok is False where the finger's
+    centre lies on the surface (the normal is then the distance field's gradient: use features())."""
+    r = b[:3, :3]
+    # Finger centre and translation in B; world up in B (row 2 of R).
+    centre = _transposed_times(r, a[:3, 3] - b[:3, 3])
+    step = a1[:3, 3] - a[:3, 3]
+    motion = _transposed_times(r, step)
+    up = r[2].copy()
+    # Closest surface point over the plates (inside any plate wins, else the nearest).
+    best_d, best_abs = np.inf, np.inf
+    closest = np.zeros(3)
+    for k in range(len(centers)):
+        rot = rotations[k]
+        h = halves[k]
+        local = _transposed_times(rot, centre - centers[k])
+        q = np.abs(local) - h
+        inside = q[0] <= 0.0 and q[1] <= 0.0 and q[2] <= 0.0
+        surf = np.empty(3)
+        if inside:
+            axis = int(np.argmax(q))
+            surf[:] = local
+            surf[axis] = np.sign(local[axis] + 1e-300) * h[axis]
+        else:
+            for j in range(3):
+                surf[j] = min(max(local[j], -h[j]), h[j])
+        diff = local - surf
+        dist = np.sqrt(diff[0] ** 2 + diff[1] ** 2 + diff[2] ** 2)
+        signed = -dist if inside else dist
+        better = signed < best_d if signed < 0 else (best_d >= 0 and dist < best_abs)
+        if better:
+            best_d, best_abs = signed, dist
+            closest = _times(rot, surf) + centers[k]
+    offset = centre - closest
+    length = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
+    if length < 1e-9:
+        return np.zeros(8 if lever else 4), np.zeros((6, 6)), False
+    normal = offset / max(length, 1e-12)
+    if best_d < 0:
+        normal = -normal
+    # Tangent x: up, else the finger's motion, else body x, else body y, projected on the patch.
+    x_axis = np.zeros(3)
+    for c in range(4):
+        if c == 0:
+            candidate = up
+        elif c == 1:
+            candidate = motion
+        else:
+            candidate = np.zeros(3)
+            candidate[c - 2] = 1.0
+        tangent = candidate - np.sum(candidate * normal) * normal
+        size = np.sqrt(tangent[0] ** 2 + tangent[1] ** 2 + tangent[2] ** 2)
+        if size > 1e-9:
+            x_axis = tangent / max(size, 1e-12)
+            break
+    y_axis = np.cross(normal, x_axis)
+    rot_bl = np.empty((3, 3))  # T^{B,B^l}: columns x, y, normal; origin at the closest point
+    rot_bl[:, 0], rot_bl[:, 1], rot_bl[:, 2] = x_axis, y_axis, normal
+    rot_al = np.empty((3, 3))  # T^{B,A^l}: x, -y, -normal
+    rot_al[:, 0], rot_al[:, 1], rot_al[:, 2] = x_axis, -y_axis, -normal
+    # Eq. 5.8a: the finger's translation in A^l (world rotation of A^l = R rot_al), from it in B.
+    finger_in_al = _transposed_times(rot_al, motion)
+    y = np.empty(8 if lever else 4)
+    y[0] = best_d - FINGER_SPHERE_RADIUS  # the gap of Eq. 5.9
+    y[1:4] = finger_in_al
+    if lever:
+        y[4] = np.sum(normal * up)
+        y[5:8] = _transposed_times(rot_bl, com - closest)
+    # Eq. 5.8b: Ad of (T^{B,B^l})^-1 = (rot_bl^T, -rot_bl^T closest).
+    inv_rot = rot_bl.T.copy()
+    p = -_times(inv_rot, closest)
+    motion_map = np.zeros((6, 6))
+    skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+    motion_map[:3, :3] = inv_rot
+    for i in range(3):
+        for j in range(3):
+            motion_map[i, 3 + j] = skew[i, 0] * inv_rot[0, j] + skew[i, 1] * inv_rot[1, j] + skew[i, 2] * inv_rot[2, j]
+    motion_map[3:, 3:] = inv_rot
+    for i in range(6):
+        if unmodelled[i]:
+            motion_map[i] = 0.0
+    return y, motion_map, True
 
 
 @functools.lru_cache(maxsize=64)

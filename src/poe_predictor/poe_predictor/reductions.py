@@ -46,15 +46,17 @@ _LN2_LO = 1.90821492927058770002e-10
 _EXP_FLOOR = -708.0  # below this exp is set to 0 (numpy: a subnormal or 0 below -708.4)
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=True)
 def exp_shifted_in_place(values: Array, shift: float) -> None:
     """values[i] <- exp(values[i] - shift) for values <= shift, within 2 ulp of numpy's exp (0 below
     exp(-708)).
 
     exp(v) = 2^k exp(r) with k = round(v / ln 2) and |r| <= ln 2 / 2, exp(r) by its Taylor
     polynomial to r^13 (truncation below 1e-17) evaluated by Estrin's scheme, 2^k from its
-    exponent bits. Unlike libm's exp the loop vectorises: 3.5 times faster on this machine's AVX2
-    (16 against 58 us for 10,000 values)."""
+    exponent bits. Unlike libm's exp the loop vectorises: 2.6 times faster on this machine's AVX2
+    (22 against 58 us for 10,000 values). No fused multiply-adds (fastmath "contract"): whether
+    the compiler fuses depends on the code a kernel is inlined into, and the same density must
+    give the same value in every caller (the DE's compiled loop and the Python objective)."""
     n = len(values)
     scales = np.empty(n, np.int64)
     for i in range(n):

@@ -14,6 +14,9 @@ from poe_predictor.experts import (
     LocalExpert,
     ShapeExpert,
     StepContext,
+    _center_of_mass,
+    _local_step_features,
+    _plate_tables,
     body_twists_of,
 )
 from poe_predictor.kde import ConditionalKDE, WeightedSamples, kde_log_density, rule_of_thumb_bandwidths
@@ -339,6 +342,37 @@ def test_product_density_is_the_sum_of_its_terms_mixture_densities():
     np.testing.assert_allclose(product.term_log_densities(xi), expected, rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(product.log_density(xi), expected.sum(axis=1), rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(product.log_density(xi[3]), product.log_density(xi)[3:4], rtol=1e-14)
+
+
+@pytest.mark.parametrize("inputs", ["lever", "patch"])
+def test_the_compiled_local_step_is_the_vectorised_local_features(inputs):
+    # LocalExpert.prepare's single-step kernel against features() (used for training), on random
+    # poses of a polyflap and a box with the finger outside, touching and inside the object.
+    rng = np.random.default_rng(14)
+    for shape in (ObjectShape.standard_polyflap(), ObjectShape("box", (0.1, 0.08, 0.06), 0.1)):
+        expert = LocalExpert(ConditionalKDE(), motion="normal", inputs=inputs)
+        unmodelled = np.isin(np.arange(6), expert._unmodelled)
+        for _ in range(200):
+            b = rb.make_transform(
+                rb.so3_exp(rng.normal(size=3) * rng.choice([0.0, 0.3, 2.0])), rng.normal(size=3) * 0.05
+            )
+            a = rb.make_transform(np.eye(3), b[:3, 3] + rng.normal(size=3) * rng.choice([0.01, 0.05, 0.1]))
+            a1 = a.copy()
+            a1[:3, 3] += rng.normal(size=3) * 0.01
+            y, maps = expert.features(shape, b[None], a[None], a1[None])
+            tables = _plate_tables(shape)
+            y_step, map_step, ok = _local_step_features(
+                b, a, a1, *tables, _center_of_mass(shape), inputs == "lever", unmodelled
+            )
+            assert ok
+            np.testing.assert_allclose(y_step, y[0, 0], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(map_step, maps[0, 0], rtol=0, atol=1e-12)
+    # The finger's centre on the surface has no offset to take the normal from: not ok.
+    shape = ObjectShape("box", (0.1, 0.08, 0.06), 0.1)
+    on_face = rb.make_transform(np.eye(3), [0.05, 0.0, 0.0])
+    assert not _local_step_features(
+        np.eye(4), on_face, on_face, *_plate_tables(shape), _center_of_mass(shape), True, unmodelled
+    )[2]
 
 
 def test_the_vectorised_exponential_is_numpys_within_two_ulp():
