@@ -252,13 +252,12 @@ class LocalExpert(Expert):
             raise ValueError(f"motion: expected one of {sorted(LOCAL_MOTIONS)}, got {value!r}")
         self._motion = value
         self._unmodelled = [i for i in range(6) if i not in LOCAL_MOTIONS[value]]
+        self._unmodelled_mask = np.isin(np.arange(6), self._unmodelled)  # for _local_step_features
 
     def prepare(self, context: StepContext) -> list[ExpertTerm]:
         """One step's factor, its features from the compiled single-step kernel (the same values as
         features() to rounding; features() where the finger's centre lies on the surface)."""
         centers, rotations, halves = _plate_tables(context.shape)
-        unmodelled = np.zeros(6, dtype=np.bool_)
-        unmodelled[self._unmodelled] = True
         y, motion_map, ok = _local_step_features(
             np.ascontiguousarray(context.object_pose, dtype=float),
             np.ascontiguousarray(context.finger_pose, dtype=float),
@@ -268,7 +267,7 @@ class LocalExpert(Expert):
             halves,
             _center_of_mass(context.shape),
             self.inputs == "lever",
-            unmodelled,
+            self._unmodelled_mask,
         )
         if not ok:
             return super().prepare(context)
