@@ -1,7 +1,7 @@
 """Katana segment-streaming serial protocol: framing, messages, incremental decoder (PROTOCOL.md).
 
-Frame: A5 5A | LEN u8 | SEQ u8 | TYPE u8 | PAYLOAD (LEN bytes) | CRC u16 LE.
-CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over LEN..PAYLOAD. All integers little-endian.
+Frame: A5 5A | LEN u8 | SEQ u8 | TYPE u8 | PAYLOAD (LEN bytes) | CRC u32 LE.
+CRC-32/ISO-HDLC (zlib's crc32) over LEN..PAYLOAD. All integers little-endian.
 """
 
 from __future__ import annotations
@@ -22,10 +22,11 @@ from katana_driver.limits import POSITION_UPPER as POSITION_UPPER
 from katana_driver.limits import TICK_S as TICK_S
 from katana_driver.limits import VELOCITY_LIMIT as VELOCITY_LIMIT
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: CRC-32 instead of version 1's CRC-16 (PROTOCOL.md, "Why CRC-32")
 SOF = b"\xa5\x5a"
 HEADER_LEN = 5  # SOF(2) LEN SEQ TYPE
-CRC_LEN = 2
+CRC_LEN = 4
+_CRC = struct.Struct("<I")
 MAX_PAYLOAD = 250
 N_JOINTS = 5
 
@@ -116,9 +117,13 @@ class ProtocolError(ValueError):
     """A frame or payload that does not follow the protocol; the message says what is wrong."""
 
 
-def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF); check value of b'123456789' is 0x29B1."""
-    return binascii.crc_hqx(data, 0xFFFF)
+def crc32(data: bytes) -> int:
+    """CRC-32/ISO-HDLC (zlib's, poly 0x04C11DB7 reflected); check value of b'123456789' is 0xCBF43926.
+
+    A 16-bit CRC let about one in 40,000 frames damaged by a lost byte through (measured), and
+    a lost byte inside a segment's coefficients makes a different motion of the same length.
+    """
+    return binascii.crc32(data)
 
 
 @dataclass(frozen=True)
@@ -134,7 +139,7 @@ def encode_frame(seq: int, msg_type: int, payload: bytes = b"") -> bytes:
     if len(payload) > MAX_PAYLOAD:
         raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
     body = bytes((len(payload), seq, msg_type)) + payload
-    return SOF + body + struct.pack("<H", crc16(body))
+    return SOF + body + _CRC.pack(crc32(body))
 
 
 @dataclass
@@ -193,8 +198,8 @@ class StreamDecoder:
                 del buf[:later]
                 continue
             body = bytes(buf[2 : HEADER_LEN + length])
-            (crc,) = struct.unpack_from("<H", buf, HEADER_LEN + length)
-            if crc != crc16(body):
+            (crc,) = _CRC.unpack_from(buf, HEADER_LEN + length)
+            if crc != crc32(body):
                 self.stats.crc_errors += 1
                 self.crc_error_pending = True
                 self.stats.garbage_bytes += 1
@@ -214,7 +219,7 @@ class StreamDecoder:
                 end = pos + HEADER_LEN + length + CRC_LEN
                 if length <= MAX_PAYLOAD and end <= len(buf):
                     body = bytes(buf[pos + 2 : pos + HEADER_LEN + length])
-                    if struct.unpack_from("<H", buf, pos + HEADER_LEN + length)[0] == crc16(body):
+                    if _CRC.unpack_from(buf, pos + HEADER_LEN + length)[0] == crc32(body):
                         return pos
             pos = buf.find(SOF, pos + 1)
         return -1

@@ -9,7 +9,7 @@ from katana_driver import protocol as proto
 
 
 def test_crc_check_value():
-    assert proto.crc16(b"123456789") == 0x29B1  # CRC-16/CCITT-FALSE
+    assert proto.crc32(b"123456789") == 0xCBF43926  # CRC-32/ISO-HDLC
 
 
 def make_segment(seg_id=7, flags=proto.FLAG_FIRST, rng=None):
@@ -106,4 +106,36 @@ def test_fuzz_host_side_decoder_never_crashes(data, seed):
             proto.decode_reply(frame)
         except proto.ProtocolError:
             pass
-    assert any(f.type == proto.ACK and f.payload == ack[5:-2] for f in frames)
+    assert any(f.type == proto.ACK and f.payload == ack[proto.HEADER_LEN : -proto.CRC_LEN] for f in frames)
+
+
+def test_lost_bytes_never_let_a_different_frame_through():
+    """Segment frames with one byte in 500 lost, in random chunks: every frame delivered was sent.
+
+    A lost byte shifts the rest of its frame, so the decoder checks the CRC of a body that ends
+    in the next frame's first bytes. With protocol version 1's CRC-16 about one such check in
+    40,000 passed (a segment with shifted coefficients, refused by the firmware's limit check or,
+    worse, executed); this stream makes about 140,000 of them.
+    """
+    rng = np.random.default_rng(7)
+    frames = [
+        proto.encode_frame(i & 0xFF, proto.SEGMENT, make_segment(seg_id=i, flags=0, rng=rng).encode_payload())
+        for i in range(2000)
+    ]
+    sent = set(frames)
+    stream = np.frombuffer(b"".join(frames), dtype=np.uint8)
+    delivered = damaged = crc_errors = 0
+    for _ in range(230):
+        received = stream[rng.random(stream.size) >= 2e-3].tobytes()
+        dec = proto.StreamDecoder()
+        pos = 0
+        while pos < len(received):
+            n = int(rng.integers(1, 400))
+            for f in dec.feed(received[pos : pos + n]):
+                delivered += 1
+                damaged += proto.encode_frame(f.seq, f.type, f.payload) not in sent
+            pos += n
+        crc_errors += dec.stats.crc_errors
+    assert crc_errors > 130_000  # the stream did exercise the check
+    assert delivered > 0.6 * 230 * len(frames)
+    assert damaged == 0

@@ -90,7 +90,7 @@ def segments_msgs(start_id, delta=DELTA, n=5, dt=0.05, start=HOME, flags_first=T
 def test_executes_segments_and_holds_at_the_end():
     h = Host()
     (hello,) = h.request(proto.HELLO, proto.encode_hello())
-    assert (hello.version, hello.joints, hello.capacity, hello.tick_ms) == (1, 5, 16, 10)
+    assert (hello.version, hello.joints, hello.capacity, hello.tick_ms) == (proto.PROTOCOL_VERSION, 5, 16, 10)
     msgs, goal = segments_msgs(0)
     for m in msgs:
         (ack,) = h.request(proto.SEGMENT, m.encode_payload())
@@ -148,7 +148,7 @@ def test_nak_rules_duplicates_sequence_limits_continuity_full():
         h.request(proto.SEGMENT, m.encode_payload())
     (full,) = h.request(proto.SEGMENT, msgs[3].encode_payload())
     assert full.error == proto.E_BUFFER_FULL
-    h.t.rx += b"\xa5\x5a\x03\x01\x03abc\x00\x00"  # corrupted frame
+    h.t.rx += b"\xa5\x5a\x03\x01\x03abc" + bytes(proto.CRC_LEN)  # corrupted frame
     h.emu.poll()
     (crc,) = h.replies()
     assert crc.error == proto.E_CRC
