@@ -190,9 +190,18 @@ class SimplifiedPhysics:
         finger's pose at the start of the step, is given), equal (up to rounding) to
         step_terms(...)(body_motions(com_twists))["energy"], evaluated by one compiled kernel
         (_fused_step_energies; the DE calls it with small batches, so numpy's per-operation cost
-        dominated). Everything is computed in B_t about the centre of mass: a body point v moves by
+        dominated)."""
+        tables = self.step_energy_tables(object_pose, previous_pose, next_finger_pose, finger_pose)
+        return lambda com_twists: step_energies(com_twists, tables)
+
+    def step_energy_tables(
+        self, object_pose: Array, previous_pose: Array, next_finger_pose: Array, finger_pose: Array | None = None
+    ) -> tuple:
+        """The arguments of _fused_step_energies after the candidates: the tables of step_energy's
+        step, fixed within it (compiled callers such as _physics_generations take them directly).
+        Everything is in B_t about the centre of mass: a body point v moves by
         d(v) = (R - I)(v - c) + t for the motion (t, R) about c, and the friction and momentum
-        norms do not depend on B_t's rotation. The tables fixed within the step are built here."""
+        norms do not depend on B_t's rotation."""
         w_ = self.weights
         b = np.asarray(object_pose, float)
         b_rot, b_pos = b[:3, :3], b[:3, 3]
@@ -218,14 +227,7 @@ class SimplifiedPhysics:
         if active:
             weights[4] = w_.finger_friction
         tables = (centroid_c, back, up, ground_c, finger_c, self.finger_radii, plate_axes, plate_offsets)
-        tables += (plate_half, corners_c, corner_base, contact_c, normal, finger_step, weights)
-
-        def energy(com_twists: Array) -> Array:
-            x = np.ascontiguousarray(np.atleast_2d(np.asarray(com_twists, dtype=float)))
-            return _fused_step_energies(x, *tables)
-
-        energy.tables = tables  # for compiled callers (_physics_generations)
-        return energy
+        return tables + (plate_half, corners_c, corner_base, contact_c, normal, finger_step, weights)
 
     def _plate_tables(self) -> tuple[Array, Array, Array]:
         """(axes (3, 3L), offsets (3L,), half extents (L,3)): the plate coordinates of body points p
@@ -325,6 +327,12 @@ class SimplifiedPhysics:
             }
 
         return terms
+
+
+def step_energies(com_twists: Array, tables: tuple) -> Array:
+    """E(q) (P,) of candidate twists about the COM (P,6), or (6,), for SimplifiedPhysics.step_energy_tables."""
+    x = np.ascontiguousarray(np.atleast_2d(np.asarray(com_twists, dtype=float)))
+    return _fused_step_energies(x, *tables)
 
 
 @njit(cache=True)
@@ -560,7 +568,7 @@ class _PhysicsRollout:
         rng: np.random.Generator,
         product: Any,
     ) -> StepResult:
-        step_energy = physics.step_energy(b, b_prev, a1, a)
+        energy_tables = physics.step_energy_tables(b, b_prev, a1, a)
         com_to_body = rb.adjoint(physics.com_frame)  # body twist = Ad_{T_c} (twist about the COM)
 
         def expert_log_density(body_twists: Array) -> Array:
@@ -568,18 +576,18 @@ class _PhysicsRollout:
 
         def objective(x: Array) -> Array:
             # -log of the product of Eq. 6.9: E/kT - sum of the experts' log densities.
-            cost = step_energy(x) / self.temperature
+            cost = step_energies(x, energy_tables) / self.temperature
             if product is not None:
                 cost = cost - expert_log_density(x @ com_to_body.T)
             return cost
 
         run_generations = None  # the same objective, compiled (a product of fewer than 8 terms)
-        if product is None or product.k < 8:
+        if product is None or product.compiled_generations:
             product_tables = _NO_PRODUCT if product is None else product.kernel_tables()
 
             def run_generations(pop, fit, partners, masks, factor, lower, upper):
                 _physics_generations(
-                    pop, fit, partners, masks, factor, lower, upper, step_energy.tables,
+                    pop, fit, partners, masks, factor, lower, upper, energy_tables,
                     float(self.temperature), com_to_body, product is not None, product_tables,
                 )  # fmt: skip
 
@@ -632,7 +640,7 @@ class _PhysicsRollout:
         if objective(np.zeros((1, 6)))[0] <= result.fun:  # keep the object still unless moving is better
             best_x = np.zeros(6)
         best = physics.body_motions(best_x[None])
-        energy = float(step_energy(best_x[None])[0])
+        energy = float(step_energies(best_x, energy_tables)[0])
         expert_ld = float(expert_log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
         return StepResult(best[0], energy, expert_ld, True)
 

@@ -99,12 +99,18 @@ class ProductDensity:
         """(P,) log product density."""
         return self.term_log_densities(xi).sum(-1)
 
+    @property
+    def compiled_generations(self) -> bool:
+        """Whether run_generations (and the compiled density) gives log_density's values: the
+        per-term logs are summed in order, as numpy sums fewer than 8 (it sums 8 or more pairwise)."""
+        return self.k < 8
+
     def run_generations(
         self, pop: Array, fit: Array, partners: Array, masks: Array, factor: float, lower: Array, upper: Array
     ) -> None:
         """differential_evolution's generations minimising -log_density, in one compiled loop
-        (same values: the per-term logs are summed in order, as numpy sums fewer than 8)."""
-        if self.k >= 8:
+        (same values, for a product with compiled_generations)."""
+        if not self.compiled_generations:
             raise ValueError("run_generations: at most 7 terms (numpy sums 8 or more pairwise)")
         _maximise_generations(pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables())
 
@@ -494,7 +500,7 @@ class PoEPredictor:
             factor=self.de_factor,
             crossover=self.de_crossover,
             initial_population=init,
-            run_generations=product.run_generations if product.k < 8 else None,
+            run_generations=product.run_generations if product.compiled_generations else None,
         )
         order = np.argsort(result.fitness)
         members = result.population if want_modes else result.population[order[: max(self.refine_members, 1)]]

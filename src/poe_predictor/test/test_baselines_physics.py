@@ -14,15 +14,21 @@ from pushcell_common.shapes import ObjectShape
 sys.path.insert(0, str(Path(__file__).parent))  # --import-mode=importlib: make the helper module importable
 from test_baselines_data import box_pushes, static_errors  # noqa: E402
 
+from poe_predictor.differential_evolution import differential_evolution
+from poe_predictor.kde import WeightedSamples
 from poe_predictor.metrics import evaluate_predictor
 from poe_predictor.physics import (
+    _NO_PRODUCT,
     EnergyWeights,
     PhysicsPoEPredictor,
     PhysicsPredictor,
     SimplifiedPhysics,
+    _physics_generations,
     boltzmann_log_density,
+    step_energies,
 )
 from poe_predictor.prediction import PredictionInputError
+from poe_predictor.product_of_experts import ExpertTerm, ProductDensity
 
 BOX = ObjectShape("box", (0.1, 0.1, 0.1), 0.2)
 BOX_POSE = np.array([0.0, 0.35, 0.05, 0.0, 0.0, 0.0, 1.0])  # resting on the table, -y face at y = 0.30
@@ -84,6 +90,45 @@ def test_fused_step_energy_equals_the_work_terms():
         fused = physics.step_energy(b, b_prev, finger, finger_prev)(twists)
         assert terms["finger_friction"].min() > 0.0
         np.testing.assert_allclose(fused, terms["energy"], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_product", [False, True], ids=["physics", "physics_poe"])
+def test_compiled_physics_generations_are_the_python_loop(with_product):
+    # _physics_generations (the DE loop compiled with E/kT, and the product for physics_poe) must
+    # give the population and fitness of differential_evolution's own loop, to the bit.
+    rng = np.random.default_rng(5)
+    physics = SimplifiedPhysics(ObjectShape.standard_polyflap(), num_particles=200, seed=1)
+    b = rb.make_transform(rb.so3_exp([0.05, -0.02, 0.8]), [0.1, 0.3, 0.001])
+    b_prev = b @ rb.se3_exp([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
+    finger = rb.make_transform(np.eye(3), b[:3, 3] + [0.0, -0.04, 0.03])
+    tables = physics.step_energy_tables(b, b_prev, finger)
+    com_to_body = rb.adjoint(physics.com_frame)
+    weights = rng.random(30)
+    conditional = WeightedSamples(rng.normal(size=(30, 6)) * 0.003, weights / weights.sum(), np.full(6, 0.004))
+    product = ProductDensity([ExpertTerm(np.eye(6), conditional)])
+    product_tables = product.kernel_tables() if with_product else _NO_PRODUCT
+    temperature = 0.01
+
+    def objective(x):
+        cost = step_energies(x, tables) / temperature
+        return (cost - product.log_density(x @ com_to_body.T)) if with_product else cost
+
+    def compiled(pop, fit, partners, masks, factor, lower, upper):
+        _physics_generations(
+            pop, fit, partners, masks, factor, lower, upper, tables, temperature, com_to_body,
+            with_product, product_tables,
+        )  # fmt: skip
+
+    lo, hi = np.full(6, -0.01), np.full(6, 0.01)
+    runs = [
+        differential_evolution(
+            objective, lo, hi, np.random.default_rng(3), population_size=16, generations=10, run_generations=loop
+        )
+        for loop in (None, compiled)
+    ]
+    assert np.array_equal(runs[0].population, runs[1].population)
+    assert np.array_equal(runs[0].fitness, runs[1].fitness)
+    assert runs[1].fun < objective(np.zeros((1, 6)))[0]
 
 
 def test_finger_sliding_work_is_the_tangential_slip_under_the_finger():
