@@ -120,8 +120,8 @@ class ProtocolError(ValueError):
 def crc32(data: bytes) -> int:
     """CRC-32/ISO-HDLC (zlib's, poly 0x04C11DB7 reflected); check value of b'123456789' is 0xCBF43926.
 
-    A 16-bit CRC let about one in 40,000 frames damaged by a lost byte through (measured), and
-    a lost byte inside a segment's coefficients makes a different motion of the same length.
+    A 16-bit CRC passed about one in 40,000 checks of frames damaged by a lost byte (measured),
+    and a lost byte inside a segment's coefficients makes a different motion of the same length.
     """
     return binascii.crc32(data)
 
@@ -140,6 +140,14 @@ def encode_frame(seq: int, msg_type: int, payload: bytes = b"") -> bytes:
         raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
     body = bytes((len(payload), seq, msg_type)) + payload
     return SOF + body + _CRC.pack(crc32(body))
+
+
+def _checked_body(buf: bytearray, start: int, length: int) -> bytes | None:
+    """LEN..PAYLOAD of the complete frame at buf[start] with payload length `length`, or None if
+    its CRC is wrong."""
+    body = bytes(buf[start + 2 : start + HEADER_LEN + length])
+    (crc,) = _CRC.unpack_from(buf, start + HEADER_LEN + length)
+    return body if crc == crc32(body) else None
 
 
 @dataclass
@@ -197,9 +205,8 @@ class StreamDecoder:
                 self.stats.garbage_bytes += later
                 del buf[:later]
                 continue
-            body = bytes(buf[2 : HEADER_LEN + length])
-            (crc,) = _CRC.unpack_from(buf, HEADER_LEN + length)
-            if crc != crc32(body):
+            body = _checked_body(buf, 0, length)
+            if body is None:
                 self.stats.crc_errors += 1
                 self.crc_error_pending = True
                 self.stats.garbage_bytes += 1
@@ -217,10 +224,8 @@ class StreamDecoder:
             if len(buf) - pos >= HEADER_LEN:
                 length = buf[pos + 2]
                 end = pos + HEADER_LEN + length + CRC_LEN
-                if length <= MAX_PAYLOAD and end <= len(buf):
-                    body = bytes(buf[pos + 2 : pos + HEADER_LEN + length])
-                    if _CRC.unpack_from(buf, pos + HEADER_LEN + length)[0] == crc32(body):
-                        return pos
+                if length <= MAX_PAYLOAD and end <= len(buf) and _checked_body(buf, pos, length) is not None:
+                    return pos
             pos = buf.find(SOF, pos + 1)
         return -1
 
