@@ -90,16 +90,49 @@ def generation_draws(
     """All random numbers of a run, drawn at once (the same stream for a given seed): partners
     (G, P, 3), r1, r2, r3 mutually different and != p (Eq. C.5), and the exponential crossover
     masks (G, P, n) (Eq. C.6: components start, start+1, ... (mod n), a run of length k)."""
-    columns = np.arange(n)
-    rows = np.arange(size)
-    offsets = np.argpartition(rng.random((generations, size, size - 1)), 2, axis=2)[:, :, :3] + 1
-    partners = (rows[None, :, None] + offsets) % size
+    keys = rng.random((generations, size, size - 1))
     starts = rng.integers(0, n, (generations, size))
-    if n > 1:
-        lengths = 1 + np.cumprod(rng.random((generations, size, n - 1)) < crossover, axis=2).sum(axis=2)
-    else:
-        lengths = np.ones((generations, size), int)
-    masks = ((columns[None, None, :] - starts[:, :, None]) % n) < lengths[:, :, None]
+    runs = rng.random((generations, size, n - 1)) if n > 1 else np.zeros((generations, size, 0))
+    return _partners_and_masks(keys, starts, runs, float(crossover))
+
+
+@njit(cache=True)
+def _partners_and_masks(keys: Array, starts: Array, runs: Array, crossover: float) -> tuple[Array, Array]:
+    """generation_draws' partners and masks from its draws, compiled.
+
+    Partners: member p's r1, r2, r3 are p + 1 + the indices of the three smallest of its P - 1
+    keys, in ascending order of the keys (mod P): a uniformly random ordered triple of the other
+    members. numpy's argpartition(keys, 2)[..., :3] gives the same indices in the same order on
+    x86 without AVX-512 (for kth < 3 it selects by repeated minimum); the two differ only for
+    equal keys, which uniform doubles practically never have. Masks: a run of 1 + (the number of
+    leading runs < crossover) components from the start, cyclically (Eq. C.6)."""
+    generations, size, others = keys.shape
+    n = runs.shape[2] + 1
+    partners = np.empty((generations, size, 3), np.int64)
+    masks = np.empty((generations, size, n), np.bool_)
+    for g in range(generations):
+        for p in range(size):
+            row = keys[g, p]
+            first = second = -1
+            for slot in range(3):
+                best = -1
+                for i in range(others):
+                    if i != first and i != second and (best < 0 or row[i] < row[best]):
+                        best = i
+                partners[g, p, slot] = (p + best + 1) % size
+                if slot == 0:
+                    first = best
+                else:
+                    second = best
+            length = 1
+            for j in range(n - 1):
+                if runs[g, p, j] < crossover:
+                    length += 1
+                else:
+                    break
+            start = starts[g, p]
+            for j in range(n):
+                masks[g, p, j] = (j - start) % n < length
     return partners, masks
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from poe_predictor import representation as rep
-from poe_predictor.differential_evolution import differential_evolution
+from poe_predictor.differential_evolution import differential_evolution, generation_draws
 from poe_predictor.experts import (
     LOCAL_MOTIONS,
     ExpertTerm,
@@ -448,6 +448,29 @@ def test_differential_evolution_minimises_and_is_seeded():
     assert r3.evaluations == 4 * 5  # the given fitness is not counted as evaluated
     assert np.any(r3.fitness < originals[1])  # members were replaced
     assert np.array_equal(seeds, originals[0]) and np.array_equal(given, originals[1])
+
+
+def test_generation_draws_are_distinct_partners_and_cyclic_crossover_runs():
+    """The compiled partners and masks: what Eqs. C.5, C.6 ask, from the same draws as numpy's
+    argpartition of the keys (the three smallest, in ascending order) and cumprod of the runs."""
+    for seed in range(40):
+        for generations, size, n, crossover in [(12, 24, 6, 0.9), (3, 5, 1, 0.5), (4, 7, 3, 0.1), (2, 4, 2, 0.9)]:
+            partners, masks = generation_draws(np.random.default_rng(seed), generations, size, n, crossover)
+            rng = np.random.default_rng(seed)
+            keys = rng.random((generations, size, size - 1))
+            starts = rng.integers(0, n, (generations, size))
+            runs = rng.random((generations, size, n - 1))
+            expected = (np.arange(size)[None, :, None] + np.argsort(keys, axis=2)[:, :, :3] + 1) % size
+            assert np.array_equal(partners, expected)
+            lengths = 1 + np.cumprod(runs < crossover, axis=2).sum(axis=2)
+            cyclic = (np.arange(n)[None, None, :] - starts[:, :, None]) % n
+            assert np.array_equal(masks, cyclic < lengths[:, :, None])
+            # r1, r2, r3 differ from each other and from the member; every mask keeps its start.
+            members = np.arange(size)[None, :, None]
+            assert np.all(partners != members)
+            assert np.all(partners[..., 0] != partners[..., 1]) and np.all(partners[..., 1] != partners[..., 2])
+            assert np.all(partners[..., 0] != partners[..., 2])
+            assert np.all(np.take_along_axis(masks, starts[..., None], axis=2))
 
 
 def test_mean_shift_does_not_decrease_the_product():
