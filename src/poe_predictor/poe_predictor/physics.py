@@ -56,6 +56,7 @@ Deviations (documented; speed and robustness):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -335,6 +336,33 @@ def step_energies(com_twists: Array, tables: tuple) -> Array:
     return _fused_step_energies(x, *tables)
 
 
+def step_objective(
+    energy_tables: tuple, temperature: float, com_to_body: Array, product: Any = None
+) -> tuple[Callable[[Array], Array], Callable | None]:
+    """The DE objective of one physics step, -log of Eq. 6.9's product: E(q)/kT minus the experts'
+    log density (product None: the physics alone), of candidate twists about the COM (P,6); and
+    differential_evolution's run_generations doing the same in one compiled loop
+    (_physics_generations), or None where the product's compiled density would not give its values."""
+
+    def objective(x: Array) -> Array:
+        cost = step_energies(x, energy_tables) / temperature
+        if product is not None:
+            cost = cost - product.log_density(x @ com_to_body.T)
+        return cost
+
+    if product is not None and not product.compiled_generations:
+        return objective, None
+    product_tables = _NO_PRODUCT if product is None else product.kernel_tables()
+
+    def run_generations(pop, fit, partners, masks, factor, lower, upper):
+        _physics_generations(
+            pop, fit, partners, masks, factor, lower, upper, energy_tables,
+            float(temperature), com_to_body, product is not None, product_tables,
+        )  # fmt: skip
+
+    return objective, run_generations
+
+
 @njit(cache=True)
 def _fused_step_energies(
     twists: Array,
@@ -570,27 +598,7 @@ class _PhysicsRollout:
     ) -> StepResult:
         energy_tables = physics.step_energy_tables(b, b_prev, a1, a)
         com_to_body = rb.adjoint(physics.com_frame)  # body twist = Ad_{T_c} (twist about the COM)
-
-        def expert_log_density(body_twists: Array) -> Array:
-            return product.log_density(body_twists) if product is not None else np.zeros(len(body_twists))
-
-        def objective(x: Array) -> Array:
-            # -log of the product of Eq. 6.9: E/kT - sum of the experts' log densities.
-            cost = step_energies(x, energy_tables) / self.temperature
-            if product is not None:
-                cost = cost - expert_log_density(x @ com_to_body.T)
-            return cost
-
-        run_generations = None  # the same objective, compiled (a product of fewer than 8 terms)
-        if product is None or product.compiled_generations:
-            product_tables = _NO_PRODUCT if product is None else product.kernel_tables()
-
-            def run_generations(pop, fit, partners, masks, factor, lower, upper):
-                _physics_generations(
-                    pop, fit, partners, masks, factor, lower, upper, energy_tables,
-                    float(self.temperature), com_to_body, product is not None, product_tables,
-                )  # fmt: skip
-
+        objective, run_generations = step_objective(energy_tables, self.temperature, com_to_body, product)
         finger_step = float(np.linalg.norm(a1[:3, 3] - a[:3, 3]))
         trans = 2.0 * finger_step + 0.002
         bound = np.array([trans] * 3 + [self.max_rotation] * 3)
@@ -641,7 +649,7 @@ class _PhysicsRollout:
             best_x = np.zeros(6)
         best = physics.body_motions(best_x[None])
         energy = float(step_energies(best_x, energy_tables)[0])
-        expert_ld = float(expert_log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
+        expert_ld = float(product.log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
         return StepResult(best[0], energy, expert_ld, True)
 
     def _at_rest_step(self, physics: SimplifiedPhysics, b: Array, b_prev: Array, a: Array, a1: Array) -> bool:

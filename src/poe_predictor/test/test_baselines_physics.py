@@ -18,14 +18,13 @@ from poe_predictor.differential_evolution import differential_evolution
 from poe_predictor.kde import WeightedSamples
 from poe_predictor.metrics import evaluate_predictor
 from poe_predictor.physics import (
-    _NO_PRODUCT,
     EnergyWeights,
     PhysicsPoEPredictor,
     PhysicsPredictor,
     SimplifiedPhysics,
-    _physics_generations,
     boltzmann_log_density,
     step_energies,
+    step_objective,
 )
 from poe_predictor.prediction import PredictionInputError
 from poe_predictor.product_of_experts import ExpertTerm, ProductDensity
@@ -94,8 +93,8 @@ def test_fused_step_energy_equals_the_work_terms():
 
 @pytest.mark.parametrize("with_product", [False, True], ids=["physics", "physics_poe"])
 def test_compiled_physics_generations_are_the_python_loop(with_product):
-    # _physics_generations (the DE loop compiled with E/kT, and the product for physics_poe) must
-    # give the population and fitness of differential_evolution's own loop, to the bit.
+    # step_objective's compiled loop (_physics_generations: E/kT, and the product for physics_poe)
+    # must give the population and fitness of differential_evolution's own loop, to the bit.
     rng = np.random.default_rng(5)
     physics = SimplifiedPhysics(ObjectShape.standard_polyflap(), num_particles=200, seed=1)
     b = rb.make_transform(rb.so3_exp([0.05, -0.02, 0.8]), [0.1, 0.3, 0.001])
@@ -106,19 +105,11 @@ def test_compiled_physics_generations_are_the_python_loop(with_product):
     weights = rng.random(30)
     conditional = WeightedSamples(rng.normal(size=(30, 6)) * 0.003, weights / weights.sum(), np.full(6, 0.004))
     product = ProductDensity([ExpertTerm(np.eye(6), conditional)])
-    product_tables = product.kernel_tables() if with_product else _NO_PRODUCT
-    temperature = 0.01
-
-    def objective(x):
-        cost = step_energies(x, tables) / temperature
-        return (cost - product.log_density(x @ com_to_body.T)) if with_product else cost
-
-    def compiled(pop, fit, partners, masks, factor, lower, upper):
-        _physics_generations(
-            pop, fit, partners, masks, factor, lower, upper, tables, temperature, com_to_body,
-            with_product, product_tables,
-        )  # fmt: skip
-
+    objective, compiled = step_objective(tables, 0.01, com_to_body, product if with_product else None)
+    assert compiled is not None
+    energy = step_energies(np.zeros((1, 6)), tables) / 0.01
+    expected = energy - product.log_density(np.zeros((1, 6))) if with_product else energy
+    assert np.array_equal(objective(np.zeros((1, 6))), expected)
     lo, hi = np.full(6, -0.01), np.full(6, 0.01)
     runs = [
         differential_evolution(
