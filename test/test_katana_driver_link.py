@@ -4,7 +4,14 @@ The emulator runs in a thread of the test process on the wall clock (sim_bridge'
 runner with an IdealJointBackend); the driver opens the pty's device path with pyserial.
 """
 
+import binascii
+import os
+import re
+import select
+import struct
+import threading
 import time
+import tty
 
 import numpy as np
 import pytest
@@ -216,3 +223,53 @@ def test_firmware_buffer_kept_between_the_low_and_high_marks(cell):
     assert len(fills) > 50
     assert max(fills) <= cell.link.high_mark
     assert min(fills) >= cell.link.low_mark - 2  # refilled at the low mark, one segment runs meanwhile
+
+
+class Peer:
+    """The far end of a pty that is no firmware of this protocol: silent, or writing frames in
+    protocol version 1's framing (a 16-bit CRC) as a firmware of that version would."""
+
+    def __init__(self, talk: bool):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, args=(talk,), daemon=True)
+        self.thread.start()
+
+    def _run(self, talk: bool):
+        seq = 0
+        while not self.stop.is_set():
+            readable, _, _ = select.select([self.master], [], [], 0.01)
+            if readable:
+                os.read(self.master, 4096)  # the host's HELLOs, unanswerable for version 1
+            if talk:
+                body = bytes((2, seq, proto.STATE)) + b"\x00\x00"
+                os.write(self.master, proto.SOF + body + struct.pack("<H", binascii.crc_hqx(body, 0xFFFF)))
+                seq = (seq + 1) & 0xFF
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(2)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+@pytest.mark.parametrize(
+    "talk, says",
+    [
+        (False, "no reply to HELLO: no byte received"),
+        (True, "no frame of protocol version 2 among them"),
+    ],
+)
+def test_a_peer_that_is_no_firmware_of_this_protocol_is_told_apart_from_silence(talk, says):
+    peer = Peer(talk)
+    link = KatanaLink(peer.path, reconnect_period_s=0.05).start()
+    try:
+        assert not link.wait_connected(1.5)
+        assert says in link.last_error, link.last_error
+        if talk:
+            assert re.search(r"\((\d+) with a bad CRC", link.last_error).group(1) != "0", link.last_error
+    finally:
+        link.close()
+        peer.close()

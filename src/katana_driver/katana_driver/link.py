@@ -169,6 +169,8 @@ class KatanaLink:
         self.last_error = ""
         self._ser: serial.SerialBase | None = None
         self._decoder = proto.StreamDecoder()
+        self._handshake_rx_bytes = 0  # bytes read by this connection's handshake (for _no_reply)
+        self._handshake_crc_errors = 0  # the decoder's CRC error count when the handshake began
         self._seq = 0
         self._lock = threading.RLock()
         self._outbox: deque[_OutSegment] = deque()
@@ -371,12 +373,14 @@ class KatanaLink:
         self._ser = ser
         self._decoder.reset()
         self._clock.reset()  # a new connection may be a restarted firmware
+        self._handshake_rx_bytes = 0
+        self._handshake_crc_errors = self._decoder.stats.crc_errors
         try:
             with contextlib.suppress(Exception):
                 ser.reset_input_buffer()
             hello = self._handshake_request(proto.HELLO, proto.encode_hello(), proto.HELLO_REPLY)
             if hello is None:
-                raise OSError("no HELLO reply")
+                raise OSError(self._no_reply("HELLO"))
             reply = proto.HelloReplyMsg.decode_payload(hello.payload)
             if reply.version != proto.PROTOCOL_VERSION or reply.joints != proto.N_JOINTS:
                 raise OSError(f"firmware speaks version {reply.version} with {reply.joints} joints")
@@ -386,7 +390,7 @@ class KatanaLink:
                 self._next_id = max(self._next_id, self._last_sent_id + 1, reply.next_seg_id)
                 clear_payload = proto.encode_clear(self._next_id)
             if self._handshake_request(proto.CLEAR, clear_payload, proto.ACK) is None:
-                raise OSError("no reply to CLEAR")
+                raise OSError(self._no_reply("CLEAR"))
         except (serial.SerialException, OSError, proto.ProtocolError) as exc:
             self.last_error = f"handshake with {self.url} failed: {exc}"
             self._close_port()
@@ -397,6 +401,19 @@ class KatanaLink:
         log.info("katana link: connected to %s (buffer %d)", self.url, self.capacity)
         return True
 
+    def _no_reply(self, request: str) -> str:
+        """Why a handshake request went unanswered, as far as the bytes that came back tell: none
+        at all (firmware off, wrong port) or bytes that are no frame of this protocol version
+        (wrong baud rate, a firmware of another version: their CRCs do not check)."""
+        if self._handshake_rx_bytes == 0:
+            return f"no reply to {request}: no byte received (firmware off, or the wrong port?)"
+        crc_errors = self._decoder.stats.crc_errors - self._handshake_crc_errors
+        return (
+            f"no reply to {request}: {self._handshake_rx_bytes} bytes received, no frame of protocol "
+            f"version {proto.PROTOCOL_VERSION} among them ({crc_errors} with a bad CRC; wrong baud rate, "
+            "or a firmware of another protocol version?)"
+        )
+
     def _handshake_request(self, msg_type: int, payload: bytes, reply_type: int, tries: int = 8) -> proto.Frame | None:
         for _ in range(tries):
             seq = self._next_seq()
@@ -406,6 +423,7 @@ class KatanaLink:
                 data = self._ser.read(max(1, self._ser.in_waiting))
                 if not data:
                     time.sleep(0.001)
+                self._handshake_rx_bytes += len(data)
                 for frame in self._decoder.feed(data):
                     if frame.seq == seq and frame.type == reply_type:
                         return frame
