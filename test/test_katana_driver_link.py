@@ -226,27 +226,30 @@ def test_firmware_buffer_kept_between_the_low_and_high_marks(cell):
 
 
 class Peer:
-    """The far end of a pty that is no firmware of this protocol: silent, or writing frames in
-    protocol version 1's framing (a 16-bit CRC) as a firmware of that version would."""
+    """The far end of a pty that is no firmware answering this link: silent ("silent"), writing
+    frames in protocol version 1's framing, a 16-bit CRC, as a firmware of that version would
+    ("version 1"), or writing version-2 frames that answer nothing ("unasked")."""
 
-    def __init__(self, talk: bool):
+    def __init__(self, mode: str):
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
         self.path = os.ttyname(self.slave)
         self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, args=(talk,), daemon=True)
+        self.thread = threading.Thread(target=self._run, args=(mode,), daemon=True)
         self.thread.start()
 
-    def _run(self, talk: bool):
+    def _run(self, mode: str):
         seq = 0
         while not self.stop.is_set():
             readable, _, _ = select.select([self.master], [], [], 0.01)
             if readable:
-                os.read(self.master, 4096)  # the host's HELLOs, unanswerable for version 1
-            if talk:
-                body = bytes((2, seq, proto.STATE)) + b"\x00\x00"
+                os.read(self.master, 4096)  # the host's requests, left unanswered
+            body = bytes((2, seq, proto.STATE)) + b"\x00\x00"
+            if mode == "version 1":
                 os.write(self.master, proto.SOF + body + struct.pack("<H", binascii.crc_hqx(body, 0xFFFF)))
-                seq = (seq + 1) & 0xFF
+            elif mode == "unasked":
+                os.write(self.master, proto.encode_frame(seq, proto.STATE, b"\x00\x00"))
+            seq = (seq + 1) & 0xFF
 
     def close(self):
         self.stop.set()
@@ -256,20 +259,23 @@ class Peer:
 
 
 @pytest.mark.parametrize(
-    "talk, says",
+    "mode, says",
     [
-        (False, "no reply to HELLO: no byte received"),
-        (True, "no frame of protocol version 2 among them"),
+        ("silent", r"no reply to HELLO: no byte received"),
+        (
+            "version 1",
+            r"no reply to HELLO: \d+ bytes received, no frame of protocol version 2 among them "
+            r"\([1-9]\d* with a bad CRC",
+        ),
+        ("unasked", r"no reply to HELLO: [1-9]\d* other frames received"),
     ],
 )
-def test_a_peer_that_is_no_firmware_of_this_protocol_is_told_apart_from_silence(talk, says):
-    peer = Peer(talk)
+def test_an_unanswered_handshake_says_what_came_back(mode, says):
+    peer = Peer(mode)
     link = KatanaLink(peer.path, reconnect_period_s=0.05).start()
     try:
         assert not link.wait_connected(1.5)
-        assert says in link.last_error, link.last_error
-        if talk:
-            assert re.search(r"\((\d+) with a bad CRC", link.last_error).group(1) != "0", link.last_error
+        assert re.search(says, link.last_error), link.last_error
     finally:
         link.close()
         peer.close()

@@ -169,8 +169,10 @@ class KatanaLink:
         self.last_error = ""
         self._ser: serial.SerialBase | None = None
         self._decoder = proto.StreamDecoder()
-        self._handshake_rx_bytes = 0  # bytes read by this connection's handshake (for _no_reply)
-        self._handshake_crc_errors = 0  # the decoder's CRC error count when the handshake began
+        # What came back for the last handshake request (for _no_reply): bytes read, and the
+        # decoder's frame and CRC error counts when it was sent.
+        self._handshake_rx_bytes = 0
+        self._handshake_counts = (0, 0)
         self._seq = 0
         self._lock = threading.RLock()
         self._outbox: deque[_OutSegment] = deque()
@@ -373,8 +375,6 @@ class KatanaLink:
         self._ser = ser
         self._decoder.reset()
         self._clock.reset()  # a new connection may be a restarted firmware
-        self._handshake_rx_bytes = 0
-        self._handshake_crc_errors = self._decoder.stats.crc_errors
         try:
             with contextlib.suppress(Exception):
                 ser.reset_input_buffer()
@@ -402,12 +402,16 @@ class KatanaLink:
         return True
 
     def _no_reply(self, request: str) -> str:
-        """Why a handshake request went unanswered, as far as the bytes that came back tell: none
-        at all (firmware off, wrong port) or bytes that are no frame of this protocol version
-        (wrong baud rate, a firmware of another version: their CRCs do not check)."""
+        """Why the last handshake request went unanswered, as far as the bytes that came back tell:
+        none at all (firmware off, wrong port), frames of this protocol but not the reply, or bytes
+        that are no frame of this protocol version (wrong baud rate, a firmware of another version:
+        their CRCs do not check)."""
         if self._handshake_rx_bytes == 0:
             return f"no reply to {request}: no byte received (firmware off, or the wrong port?)"
-        crc_errors = self._decoder.stats.crc_errors - self._handshake_crc_errors
+        frames = self._decoder.stats.frames - self._handshake_counts[0]
+        if frames:
+            return f"no reply to {request}: {frames} other frames received"
+        crc_errors = self._decoder.stats.crc_errors - self._handshake_counts[1]
         return (
             f"no reply to {request}: {self._handshake_rx_bytes} bytes received, no frame of protocol "
             f"version {proto.PROTOCOL_VERSION} among them ({crc_errors} with a bad CRC; wrong baud rate, "
@@ -415,6 +419,8 @@ class KatanaLink:
         )
 
     def _handshake_request(self, msg_type: int, payload: bytes, reply_type: int, tries: int = 8) -> proto.Frame | None:
+        self._handshake_rx_bytes = 0
+        self._handshake_counts = (self._decoder.stats.frames, self._decoder.stats.crc_errors)
         for _ in range(tries):
             seq = self._next_seq()
             self._write(proto.encode_frame(seq, msg_type, payload))
