@@ -18,8 +18,8 @@ import json
 
 import numpy as np
 
-from poe_predictor.cross_validation import k_fold_splits
 from poe_predictor.experiments.definitions import DEFAULT_FOLDS, EXPERIMENTS
+from poe_predictor.experiments.runner import fold_splits
 from poe_predictor.experiments.trials import default_cache_dir, ensure_pool, load_pool
 from pushcell_common.metrics import trajectory_errors
 from pushcell_common.rigid_body import matrix_to_pose_vector, pose_vector_to_matrix
@@ -42,18 +42,21 @@ def shifted(relative: np.ndarray, steps: int) -> np.ndarray:
     return np.concatenate([relative[-steps:], np.repeat(relative[-1:], -steps, 0)])
 
 
+def relative_poses(trial) -> np.ndarray:
+    """The object's poses (T, 4, 4) relative to its start pose."""
+    poses = pose_vector_to_matrix(np.asarray(trial.object_poses, float))
+    return np.linalg.inv(poses[0]) @ poses
+
+
 def best_training_errors(train: list, test: list, num_points: int) -> np.ndarray:
     """E_av of each test trial's best-matching training trajectory (see module docstring)."""
-    relatives = []
-    for trial in train:
-        poses = pose_vector_to_matrix(np.asarray(trial.object_poses, float))
-        relatives.append(np.linalg.inv(poses[0]) @ poses)
+    relatives = [relative_poses(trial) for trial in train]
     onsets = [motion_onset(r) for r in relatives]
     best = np.empty(len(test))
     for k, trial in enumerate(test):
         truth = np.asarray(trial.object_poses, float)
         start = pose_vector_to_matrix(truth[0])
-        onset = motion_onset(np.linalg.inv(start) @ pose_vector_to_matrix(truth))
+        onset = motion_onset(relative_poses(trial))
         errors = [
             trajectory_errors(
                 truth,
@@ -79,13 +82,11 @@ def main() -> None:
     exp = EXPERIMENTS[args.experiment]
     cache = default_cache_dir()
     train_pool = load_pool(ensure_pool(exp.train, exp.trials, cache), exp.trials)
-    splits = k_fold_splits(exp.trials, DEFAULT_FOLDS, 0)
     if exp.test is None:
         test_pool = train_pool
     else:
         test_pool = load_pool(ensure_pool(exp.test, exp.test_trials, cache), exp.test_trials)
-        test_splits = k_fold_splits(exp.test_trials, DEFAULT_FOLDS, 0)
-        splits = [(tr, te) for (tr, _), (_, te) in zip(splits, test_splits)]
+    splits = fold_splits(exp, exp.trials, exp.test_trials, DEFAULT_FOLDS)
     best = np.concatenate(
         [
             best_training_errors(

@@ -52,6 +52,19 @@ class Unit:
     physics_weights: tuple[tuple[str, float], ...] = ()  # the experiment's C_* for the simplified physics
 
 
+def fold_splits(
+    experiment: Experiment, train_count: int, test_count: int, folds: int, seed: int = 0
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(training indices, test indices) of each fold (definitions module docstring): one pool
+    partitioned into the folds, or, with a separate test pool, fold k's test trials of that pool
+    and the training pool without its fold k (both partitioned with the same seed)."""
+    if experiment.test is None:
+        return k_fold_splits(train_count, folds, seed)
+    train_splits = k_fold_splits(train_count, folds, seed)
+    test_splits = k_fold_splits(test_count, folds, seed)
+    return [(tr, te) for (tr, _), (_, te) in zip(train_splits, test_splits)]
+
+
 def plan_units(
     experiment: Experiment,
     train_dir: str,
@@ -69,12 +82,7 @@ def plan_units(
     """Units of one experiment and the effective training sizes (see definitions module docstring):
     the largest size on every fold, smaller sizes on the first curve_folds folds (default the
     experiment's; at least one)."""
-    if experiment.test is None:
-        splits = k_fold_splits(train_count, folds, seed)
-    else:
-        train_splits = k_fold_splits(train_count, folds, seed)
-        test_splits = k_fold_splits(test_count, folds, seed)
-        splits = [(tr, te) for (tr, _), (_, te) in zip(train_splits, test_splits)]
+    splits = fold_splits(experiment, train_count, test_count, folds, seed)
     n_train = min(len(tr) for tr, _ in splits)
     wanted = list(sizes if sizes is not None else experiment.sizes)
     if wanted:
