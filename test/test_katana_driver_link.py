@@ -244,8 +244,8 @@ class Peer:
             readable, _, _ = select.select([self.master], [], [], 0.01)
             if readable:
                 os.read(self.master, 4096)  # the host's requests, left unanswered
-            body = bytes((2, seq, proto.STATE)) + b"\x00\x00"
             if mode == "version 1":
+                body = bytes((2, seq, proto.STATE)) + b"\x00\x00"
                 os.write(self.master, proto.SOF + body + struct.pack("<H", binascii.crc_hqx(body, 0xFFFF)))
             elif mode == "unasked":
                 os.write(self.master, proto.encode_frame(seq, proto.STATE, b"\x00\x00"))
