@@ -6,7 +6,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pushcell_common.rigid_body import pose_vector_to_matrix, rotation_angle, transform_inverse, transform_points
+from pushcell_common.metrics import trajectory_errors
+from pushcell_common.rigid_body import (
+    pose_vector_to_matrix,
+    rotation_angle,
+    so3_exp,
+    transform_inverse,
+    transform_points,
+)
 from pushcell_common.shapes import ObjectShape
 from sim_bridge.physics import NOMINAL, REALITY
 from sim_bridge.pushes import (
@@ -197,3 +204,27 @@ def test_the_same_relative_push_moves_the_object_alike_wherever_it_stands_on_the
     assert np.abs(shifted[:, :3, 3] - base[:, :3, 3]).max() < 1e-5
     assert np.degrees(rotation_angle(shifted[-1, :3, :3].T @ base[-1, :3, :3])) < 0.01
     assert np.degrees(rotation_angle(turned[-1, :3, :3].T @ base[-1, :3, :3])) > 5.0
+
+
+def test_a_push_does_not_hang_on_a_turn_no_predictor_could_see():
+    """Rigid contacts left the flat flap's corner forces indeterminate: turning the start by
+    1e-7 rad moved these pushes' trajectories by E_av 0.19-0.74. Compliant nominal contacts
+    (simulation version 6) follow the geometry instead."""
+    shape = ObjectShape.standard_polyflap()
+    turn = np.eye(4)
+    turn[:3, :3] = so3_exp([0.0, 0.0, 1e-7])
+    rigid = replace(NOMINAL, contact_stiffness=None, contact_damping=None)
+    moved = {}
+    for name, settings in (("compliant", NOMINAL), ("rigid", rigid)):
+        with CellWorld(settings) as world:
+            errors = []
+            for index in (5024, 5031, 5035, 5005):  # mixed seed 1: the most sensitive of 60 when rigid
+                spec = sample_trial(get_scenario("mixed"), shape, 1, index)
+                start = spec.object_pose.copy()
+                start[:3, :3] = turn[:3, :3] @ start[:3, :3]
+                truth = simulate_push(world, shape, spec.object_pose, spec.plan).object_poses
+                turned = simulate_push(world, shape, start, spec.plan).object_poses
+                errors.append(trajectory_errors(truth, turned, shape)["E_av"])
+        moved[name] = float(np.mean(errors))
+    assert moved["compliant"] < 0.06, moved
+    assert moved["rigid"] > 5 * moved["compliant"], moved
