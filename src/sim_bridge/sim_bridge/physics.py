@@ -16,6 +16,9 @@ E_av 0.068 on average (60 pushes; moving it 1 mm: 0.022), an outcome no predicto
 Compliance makes the split follow the geometry: the same 1e-7 rad moves it by 0.005 (3e4 N/m:
 0.014, 1e5 N/m: 0.032), while tips, topples, travel and turns stay as they were (mixed seed 1,
 1112 pushes: 18.5 against 18.8 % toppled, median travel 59 mm, median turn 31 degrees both).
+The cost: the compliance is the object's, so it holds for the finger's contact too, and a
+downward push (up to finger_max_force) sinks the flap deeper into the table, which made
+Experiment 6 harder to predict (results/README.md; 3e4 N/m may be the better compromise).
 
 `REALITY` stands in for "the real cell" of Experiments 8 and 9: a real sheet-metal polyflap on a
 real table, with other friction and an offset centre of mass (thesis Sec. 5.4.4: a
