@@ -66,10 +66,21 @@ def _run(cmd: list[str], what: str, log: Path) -> None:
         raise DemoError(f"{what} failed (exit {result.returncode}; log {log}): " + " | ".join(tail))
 
 
+def simulator_version() -> str:
+    """`pushcell sim version`: cached trials and models are named by it, so a new simulator
+    makes them again instead of the demo predicting new physics from old pushes."""
+    result = subprocess.run([*PUSHCELL, "sim", "version"], capture_output=True, text=True)
+    version = result.stdout.strip()
+    if result.returncode != 0 or not version.isalnum():
+        raise DemoError(f"pushcell sim version failed (exit {result.returncode}): {result.stderr.strip()[-500:]}")
+    return version
+
+
 def prepare_model(cache: Path, count: int, seed: int, method: str) -> tuple[Path, Path]:
-    """Training trials and a learned model, generated once and reused."""
+    """Training trials and a learned model, generated once per simulator version and reused."""
     cache.mkdir(parents=True, exist_ok=True)
-    trials = cache / f"trials-{TRAIN_SCENARIO}-{count}-{seed}"
+    name = f"{TRAIN_SCENARIO}-{count}-{seed}-sim{simulator_version()}"
+    trials = cache / f"trials-{name}"
     done_marker = trials / ".complete"
     if not done_marker.is_file():
         if trials.exists():
@@ -102,7 +113,7 @@ def prepare_model(cache: Path, count: int, seed: int, method: str) -> tuple[Path
         print(f"      generated {len(find_trial_bags(trials))} trials in {trials}", flush=True)
     else:
         print(f"      reusing {len(find_trial_bags(trials))} cached trials in {trials}", flush=True)
-    model = cache / f"model-{method}-{TRAIN_SCENARIO}-{count}-{seed}.npz"
+    model = cache / f"model-{method}-{name}.npz"
     if not model.is_file() or model.stat().st_mtime < done_marker.stat().st_mtime:
         _run(
             [*PUSHCELL, "train", "--bags", str(trials), "--method", method, "--out", str(model)],
