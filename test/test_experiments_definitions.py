@@ -9,6 +9,7 @@ import pytest
 
 from poe_predictor.experiments import report, runner, trials
 from poe_predictor.experiments.definitions import EXPERIMENTS, FIGURES, METHODS, TrialPool, experiment_ids
+from pushcell_common.cli import VersionQueryError, query_version
 
 
 def test_every_experiment_1_to_9_is_defined_with_known_methods():
@@ -97,6 +98,12 @@ def test_sim_version_comes_from_the_simulator_cli_and_names_new_pools():
     version = trials.simulator_version()
     assert version.isdigit() and int(version) >= 2
     assert trials.pool_dir_name(TrialPool("box", "nominal", 2), 12, version) == f"box-nominal-2-12-sim{version}"
+    assert query_version("sim", "version") == version
+
+
+def test_a_component_that_cannot_say_its_version_is_an_error_naming_the_command():
+    with pytest.raises(VersionQueryError, match=r"pushcell sim no-such-command failed \(exit 2\)"):
+        query_version("sim", "no-such-command")
 
 
 def test_aggregate_means_and_failures():

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from pushcell_common.cli import VersionQueryError, query_version
 from pushcell_common.launcher import Launcher, LaunchError, load_launch_file, package_prefix
 from pushcell_common.metrics import trajectory_errors
 from pushcell_common.msg_conversions import matrix_to_pose_msg, pose_msg_to_vector, stamp_to_ns, vector_to_pose_msg
@@ -69,11 +70,10 @@ def _run(cmd: list[str], what: str, log: Path) -> None:
 def simulator_version() -> str:
     """`pushcell sim version`: cached trials and models are named by it, so a new simulator
     makes them again instead of the demo predicting new physics from old pushes."""
-    result = subprocess.run([*PUSHCELL, "sim", "version"], capture_output=True, text=True)
-    version = result.stdout.strip()
-    if result.returncode != 0 or not version.isalnum():
-        raise DemoError(f"pushcell sim version failed (exit {result.returncode}): {result.stderr.strip()[-500:]}")
-    return version
+    try:
+        return query_version("sim", "version")
+    except VersionQueryError as exc:
+        raise DemoError(str(exc)) from exc
 
 
 def prepare_model(cache: Path, count: int, seed: int, method: str) -> tuple[Path, Path]:

@@ -9,13 +9,38 @@ run as `pushcell bench NAME [--quick] ...`). So the CLI never imports a node pac
 from __future__ import annotations
 
 import argparse
+import re
+import subprocess
 import sys
 from importlib import metadata
+from pathlib import Path
 
 from pushcell_common.launcher import LaunchError, launch, run
 
 COMMAND_GROUP = "pushcell.commands"
 BENCH_GROUP = "pushcell.benchmarks"
+
+
+class VersionQueryError(RuntimeError):
+    """An installed component did not say its version."""
+
+
+def pushcell_command() -> list[str]:
+    """The pushcell CLI of this interpreter: its console script beside it, else `python -m`."""
+    script = Path(sys.executable).parent / "pushcell"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "pushcell_common.cli"]
+
+
+def query_version(*subcommand: str) -> str:
+    """The one-word version an installed component prints (`pushcell sim version`,
+    `pushcell track --version`). Cached trials and models are named by it, so a caller that
+    skips a failure here would reuse data from another simulator or tracker: it raises."""
+    done = subprocess.run([*pushcell_command(), *subcommand], capture_output=True, text=True)
+    version = done.stdout.strip()
+    if done.returncode != 0 or not re.fullmatch(r"\w+", version):
+        what = " ".join(("pushcell", *subcommand))
+        raise VersionQueryError(f"{what} failed (exit {done.returncode}): {done.stderr.strip()[-2000:]}")
+    return version
 
 
 def _entry_points(group: str) -> dict[str, metadata.EntryPoint]:

@@ -22,11 +22,11 @@ import os
 import re
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 from poe_predictor.experiments.definitions import TrialPool
+from pushcell_common.cli import VersionQueryError, pushcell_command, query_version
 from pushcell_common.trial_bag import Trial, load_trials
 
 
@@ -64,31 +64,22 @@ def shape_file(name: str) -> Path:
     return path
 
 
-def _pushcell_command() -> list[str]:
-    """The pushcell CLI of this interpreter (its console script, else `python -m`)."""
-    pushcell = Path(sys.executable).parent / "pushcell"
-    return [str(pushcell)] if pushcell.exists() else [sys.executable, "-m", "pushcell_common.cli"]
-
-
 @functools.lru_cache(maxsize=1)
 def simulator_version() -> str:
     """The simulation version of the installed simulator (`pushcell sim version`, asked once)."""
-    done = subprocess.run([*_pushcell_command(), "sim", "version"], capture_output=True, text=True)
-    version = done.stdout.strip()
-    if done.returncode != 0 or not re.fullmatch(r"\w+", version):
-        raise TrialGenerationError(f"pushcell sim version failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
-    return version
+    try:
+        return query_version("sim", "version")
+    except VersionQueryError as exc:
+        raise TrialGenerationError(str(exc)) from exc
 
 
 @functools.lru_cache(maxsize=1)
 def tracker_version() -> str:
     """The installed vision tracker's version (`pushcell track --version`, asked once)."""
-    done = subprocess.run([*_pushcell_command(), "track", "--version"], capture_output=True, text=True)
-    version = done.stdout.strip()
-    if done.returncode != 0 or not re.fullmatch(r"\w+", version):
-        error = done.stderr.strip()[-2000:]
-        raise TrialGenerationError(f"pushcell track --version failed ({done.returncode}): {error}")
-    return version
+    try:
+        return query_version("track", "--version")
+    except VersionQueryError as exc:
+        raise TrialGenerationError(str(exc)) from exc
 
 
 def _tracked_suffix(pool: TrialPool, tracker: str | None) -> str:
@@ -168,7 +159,7 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
     if generated.exists():
         shutil.rmtree(generated)
     command = [
-        *_pushcell_command(),
+        *pushcell_command(),
         "sim",
         "pushes",
         "--shape",
@@ -218,7 +209,7 @@ def ensure_pool(pool: TrialPool, count: int, cache: Path | None = None, jobs: in
 
 def _track_pool(images: Path, out: Path, jobs: int, log) -> None:
     """`pushcell track images --out out`, then delete images (also when tracking fails)."""
-    command = [*_pushcell_command(), "track", str(images), "--out", str(out), "--jobs", str(max(1, jobs))]
+    command = [*pushcell_command(), "track", str(images), "--out", str(out), "--jobs", str(max(1, jobs))]
     log(f"tracking: {' '.join(command[1:])}")
     try:
         done = subprocess.run(command, capture_output=True, text=True)
