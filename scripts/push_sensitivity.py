@@ -5,11 +5,13 @@ or moved by 1 mm (world x; the perturbed trajectory is moved back before compari
 
 No predictor sees a 1e-7 rad turn, so what it moves is noise in the trials; 1 mm is the scale of
 a real difference between pushes. Session 19 found the first large with rigid contacts
-(`--contact-stiffness none`, simulation version 5) and small with compliant ones (version 6).
-Pushes are trials `--first` onwards of `--seed`, away from the experiments' pools' indices.
+(simulation version 5) and small with compliant ones (the object's in version 6, the table's in
+version 7). Pushes are trials `--first` onwards of `--seed`, away from the experiments' pools'
+indices. `--contact-stiffness` sets the object's contacts (with the table and the finger),
+`--table-contact-stiffness` the table's; "none" makes them rigid.
 
     .venv/bin/python scripts/push_sensitivity.py --count 60
-    .venv/bin/python scripts/push_sensitivity.py --count 60 --contact-stiffness none
+    .venv/bin/python scripts/push_sensitivity.py --count 60 --table-contact-stiffness none
 """
 
 from __future__ import annotations
@@ -82,6 +84,12 @@ def main() -> None:
         "--contact-stiffness", default=None, help="object contact stiffness N/m, or 'none' for rigid contacts"
     )
     parser.add_argument("--contact-damping", type=float, default=None, help="N s/m (with --contact-stiffness)")
+    parser.add_argument(
+        "--table-contact-stiffness", default=None, help="table contact stiffness N/m, or 'none' for rigid contacts"
+    )
+    parser.add_argument(
+        "--table-contact-damping", type=float, default=None, help="N s/m (with --table-contact-stiffness)"
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--first", type=int, default=5000, help="first trial index")
     parser.add_argument("--count", type=int, default=60)
@@ -91,6 +99,10 @@ def main() -> None:
         stiffness = None if args.contact_stiffness == "none" else float(args.contact_stiffness)
         damping = None if stiffness is None else args.contact_damping or settings.contact_damping
         settings = replace(settings, contact_stiffness=stiffness, contact_damping=damping)
+    if args.table_contact_stiffness is not None:
+        stiffness = None if args.table_contact_stiffness == "none" else float(args.table_contact_stiffness)
+        damping = None if stiffness is None else args.table_contact_damping or settings.table_contact_damping or 35.0
+        settings = replace(settings, table_contact_stiffness=stiffness, table_contact_damping=damping)
     indices = list(range(args.first, args.first + args.count))
     errors = sensitivity(settings, args.scenario, args.seed, indices)
     figures = {
@@ -98,6 +110,8 @@ def main() -> None:
         "physics": args.physics,
         "contact_stiffness": settings.contact_stiffness,
         "contact_damping": settings.contact_damping,
+        "table_contact_stiffness": settings.table_contact_stiffness,
+        "table_contact_damping": settings.table_contact_damping,
         "pushes": len(indices),
     }
     for name, e in errors.items():

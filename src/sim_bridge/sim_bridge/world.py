@@ -120,6 +120,13 @@ class CellWorld:
         self.steps = 0
         self.table_id = add_table(c)
         c.changeDynamics(self.table_id, -1, lateralFriction=s.table_friction, restitution=s.restitution)
+        if s.table_contact_stiffness is not None:
+            c.changeDynamics(
+                self.table_id,
+                -1,
+                contactStiffness=s.table_contact_stiffness,
+                contactDamping=s.table_contact_damping or 1.0,
+            )
         self.arm_id: int | None = None
         self.finger_id: int | None = None
         self.finger_constraint: int | None = None

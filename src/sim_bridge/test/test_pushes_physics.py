@@ -208,12 +208,13 @@ def test_the_same_relative_push_moves_the_object_alike_wherever_it_stands_on_the
 
 def test_a_push_does_not_hang_on_a_turn_no_predictor_could_see():
     """Rigid contacts left the flat flap's corner forces indeterminate: turning the start by
-    1e-7 rad moved these pushes' trajectories by E_av 0.19-0.74. Compliant nominal contacts
-    (simulation version 6) follow the geometry instead."""
+    1e-7 rad moved these pushes' trajectories by E_av 0.19-0.74. The nominal table's compliant
+    contacts (simulation version 7; the object's in version 6) follow the geometry instead."""
     shape = ObjectShape.standard_polyflap()
     turn = np.eye(4)
     turn[:3, :3] = so3_exp([0.0, 0.0, 1e-7])
-    rigid = replace(NOMINAL, contact_stiffness=None, contact_damping=None)
+    rigid = replace(NOMINAL, table_contact_stiffness=None, table_contact_damping=None)
+    assert rigid.contact_stiffness is None
     moved = {}
     for name, settings in (("compliant", NOMINAL), ("rigid", rigid)):
         with CellWorld(settings) as world:
@@ -228,3 +229,33 @@ def test_a_push_does_not_hang_on_a_turn_no_predictor_could_see():
         moved[name] = float(np.mean(errors))
     assert moved["compliant"] < 0.06, moved
     assert moved["rigid"] > 5 * moved["compliant"], moved
+
+
+def _deepest_finger_penetration(settings, scenario: str, index: int) -> float:
+    """How deep (m) the finger gets into the object during trial index of the scenario (seed 1)."""
+    spec = sample_trial(get_scenario(scenario), ObjectShape.standard_polyflap(), 1, index)
+    depth = 0.0
+    with CellWorld(settings) as world:
+        step = world.step
+
+        def step_and_measure(n: int = 1) -> None:
+            nonlocal depth
+            step(n)
+            contacts = world.client.getContactPoints(bodyA=world.finger_id, bodyB=world.object.body_id)
+            depth = max([depth] + [-c[8] for c in contacts])  # c[8]: contact distance, < 0 inside
+
+        world.step = step_and_measure
+        simulate_push(world, spec.shape, spec.object_pose, spec.plan)
+    return depth
+
+
+def test_the_finger_does_not_sink_into_the_flap_it_presses_down():
+    """Only the table's contacts give (version 7). Version 6's compliant object let the finger
+    sink 3.1 mm into the flap on this downward push (angle_variants seed 1, trial 0: top face)."""
+    object_compliant = replace(
+        NOMINAL, contact_stiffness=1.0e4, contact_damping=35.0, table_contact_stiffness=None, table_contact_damping=None
+    )
+    nominal = _deepest_finger_penetration(NOMINAL, "angle_variants", 0)
+    soft = _deepest_finger_penetration(object_compliant, "angle_variants", 0)
+    assert nominal < 0.5e-3, nominal
+    assert soft > 2.0e-3, soft
