@@ -117,7 +117,7 @@ class Expert:
         """The expert's factors for one step: neighbours found once (Eqs. 5.21-5.23)."""
         b = context.object_pose[None]
         y, maps = self.features(context.shape, b, context.finger_pose[None], context.next_finger_pose[None])
-        return [ExpertTerm(maps[0, f], self.kde.condition(y[0, f])) for f in range(y.shape[1])]
+        return [ExpertTerm(maps[0, f], c) for f, c in enumerate(self.kde.condition_many(y[0]))]
 
     def log_density(self, candidates: Array, context: StepContext) -> Array:
         """Sum of log conditional densities of candidate object body motions ((N,4,4) or (N,6))."""

@@ -182,17 +182,44 @@ class ConditionalKDE:
 
     def condition(self, y: Array) -> WeightedSamples:
         """The weighted samples {(Z_i, w_i)} representing p(Z|Y=y) (Eqs. 5.21-5.23)."""
-        q = np.asarray(y, float) / self.h_y_
-        k = min(self.max_neighbours, self.n_samples)
-        dist, idx = self.tree_.query(q, k=k, distance_upper_bound=float(np.sqrt(self.d_max)))
-        dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        inside = np.isfinite(dist)
-        extrapolated = int(inside.sum()) < min(self.min_neighbours, self.n_samples)
-        if extrapolated:
-            dist, idx = self.tree_.query(q, k=min(self.min_neighbours, self.n_samples))
-            dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+        return self.condition_many(np.asarray(y, float)[None])[0]
+
+    def condition_many(self, ys: Array) -> list[WeightedSamples]:
+        """condition() at each row of ys (F, K), with one k-d tree query for them all (a query's
+        fixed cost is most of a single point's)."""
+        q = np.atleast_2d(np.asarray(ys, float)) / self.h_y_
+        if len(q) == 0:
+            return []
+        n = self.n_samples
+        k_near = min(self.max_neighbours, n)
+        k_min = min(self.min_neighbours, n)
+        k_fit = min(self.linear_correction_neighbours, n)
+        radius = float(np.sqrt(self.d_max))
+        if k_fit > 0:
+            # One unbounded query serves all three neighbour sets: those within d_max are a prefix
+            # of the k_near nearest (the bounded query's, which keeps distances < radius), the
+            # min_neighbours nearest another, the correction's k_fit nearest the whole.
+            dist, idx = self.tree_.query(q, k=max(k_near, k_min, k_fit))
         else:
-            dist, idx = dist[inside], idx[inside]
+            dist, idx = self.tree_.query(q, k=k_near, distance_upper_bound=radius)
+        dist, idx = dist.reshape(len(q), -1), idx.reshape(len(q), -1)
+        out = []
+        for f in range(len(q)):
+            inside = int(np.count_nonzero(dist[f, :k_near] < radius))
+            extrapolated = inside < k_min
+            if not extrapolated:
+                d_near, i_near = dist[f, :inside], idx[f, :inside]
+            elif k_fit > 0:
+                d_near, i_near = dist[f, :k_min], idx[f, :k_min]
+            else:
+                d_near, i_near = self.tree_.query(q[f], k=k_min)
+                d_near, i_near = np.atleast_1d(d_near), np.atleast_1d(i_near)
+            out.append(self._weighted(q[f], d_near, i_near, extrapolated, idx[f, :k_fit]))
+        return out
+
+    def _weighted(self, q: Array, dist: Array, idx: Array, extrapolated: bool, fit_idx: Array) -> WeightedSamples:
+        """The conditional from the query's neighbours (distances dist, indices idx) and the
+        linear correction's (fit_idx)."""
         d = dist**2  # Eq. 5.21 (squared Mahalanobis distance)
         w = np.exp(-0.5 * (d - d.min()))  # Eq. 5.23, shifted for numerical range
         h_z = self.h_z_
@@ -206,18 +233,18 @@ class ConditionalKDE:
         # (at most 1 when the conditional is not extrapolated).
         reach = float(dist.max()) / np.sqrt(self.d_max) if extrapolated else 1.0
         if self.linear_correction_neighbours > 0 and reach <= self.linear_correction_reach:
-            z = self._linear_correction(q, idx, z)
+            z = self._linear_correction(q, fit_idx, idx, z)
         return WeightedSamples(z, w / w.sum(), h_z, extrapolated)
 
-    def _linear_correction(self, q: Array, idx: Array, z: Array) -> Array:
+    def _linear_correction(self, q: Array, near: Array, idx: Array, z: Array) -> Array:
         """Samples moved to the query along a local-linear fit: z_i + B^T (q - y_i).
 
         B is a ridge regression of Z on the bandwidth-scaled Y over the
-        linear_correction_neighbours nearest samples (the regression adjustment of approximate
-        Bayesian computation, Beaumont et al. 2002), so that a conditional between samples
-        interpolates their motions instead of copying the nearest. The moved samples are clipped
-        to the range of Z over those neighbours, so that a fit never predicts a motion beyond
-        every motion seen near the query. condition() applies it only where the query's
+        linear_correction_neighbours nearest samples `near` (the regression adjustment of
+        approximate Bayesian computation, Beaumont et al. 2002), so that a conditional between
+        samples interpolates their motions instead of copying the nearest. The moved samples are
+        clipped to the range of Z over those neighbours, so that a fit never predicts a motion
+        beyond every motion seen near the query. condition() applies it only where the query's
         min_neighbours-th nearest sample lies within linear_correction_reach * sqrt(d_max)
         (reach 1: conditionals that are not extrapolated): farther out the fit extrapolates
         along directions its neighbours do not vary in (other shapes, other push directions).
@@ -225,11 +252,7 @@ class ConditionalKDE:
         the samples' values. A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
         """
         dims = np.arange(z.shape[1]) if self.linear_correction_dims is None else np.array(self.linear_correction_dims)
-        k = min(self.linear_correction_neighbours, self.n_samples)
-        _, near = self.tree_.query(q, k=k)
-        return _ridge_moved(
-            q, self.y_, self.z_, self.h_y_, np.atleast_1d(near), idx, z, dims, self.linear_correction_ridge
-        )
+        return _ridge_moved(q, self.y_, self.z_, self.h_y_, near, idx, z, dims, self.linear_correction_ridge)
 
     # State for model files.
 

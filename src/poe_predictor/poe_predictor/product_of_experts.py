@@ -22,7 +22,12 @@ import numpy as np
 from numba import njit
 
 from poe_predictor import representation as rep
-from poe_predictor.differential_evolution import crossover_vectors, differential_evolution, keep_better
+from poe_predictor.differential_evolution import (
+    crossover_vectors,
+    differential_evolution,
+    generation_draws,
+    keep_better,
+)
 from poe_predictor.experts import (
     GLOBAL_CORRECTION_MOTIONS,
     Expert,
@@ -33,7 +38,7 @@ from poe_predictor.experts import (
     body_twists_of,
     make_experts,
 )
-from poe_predictor.kde import ConditionalKDE
+from poe_predictor.kde import LOG_2PI, ConditionalKDE
 from poe_predictor.prediction import Prediction, check_shape_kind, validate_push_request
 from poe_predictor.reductions import exp_shifted_in_place, max8, sum8
 from pushcell_common import rigid_body as rb
@@ -55,25 +60,22 @@ class ProductDensity:
     def __init__(self, terms: list[ExpertTerm]) -> None:
         self.terms = terms
         k = len(terms)
-        a = np.stack([t.motion_map / t.conditional.bandwidths[:, None] for t in terms])  # (K,6,6)
-        sizes = np.array([len(t.conditional.weights) for t in terms])
+        sizes = np.array([len(t.conditional.weights) for t in terms], dtype=np.int64)
         self.sizes = sizes
-        self.starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        u, c = [], []
-        for i, t in enumerate(terms):
-            cond = t.conditional
-            zs = cond.z / cond.bandwidths
-            u.append(zs @ a[i])  # rows (A_k^T zs_ki)^T
-            c.append(-0.5 * (zs**2).sum(-1) + cond.log_weights + cond.log_norm)
+        self.starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         self.k = k
-        self.a_flat = a.reshape(k * 6, 6)
-        self.u_flat = np.concatenate(u)  # (N, 6)
+        self.samples = np.concatenate([t.conditional.z for t in terms])  # (N, 6), the Z_ki
+        self.weights = np.concatenate([t.conditional.weights for t in terms])  # (N,)
+        self.bandwidths = np.stack([t.conditional.bandwidths for t in terms])  # (K, 6)
+        self.maps = np.stack([t.motion_map for t in terms])  # (K, 6, 6)
+        self.invertible = np.array([_invertible_map(t) for t in terms])
+        self.a_flat, self.u_flat, self.c, self.q_sum = _kernel_tables_of(
+            self.samples, self.weights, self.bandwidths, self.maps, self.starts, self.sizes
+        )
         self.u_flat_t = np.ascontiguousarray(self.u_flat.T)  # (6, N)
-        self.c = np.concatenate(c)  # (N,)
-        self.q_sum = np.einsum("kji,kjl->il", a, a)
         # One term with an invertible map makes q_sum positive definite; marginal terms (rows of
         # zeros) alone leave directions unconstrained: least-norm there.
-        if any(_invertible_map(t) for t in terms):
+        if self.invertible.any():
             self.q_sum_inv = np.linalg.inv(self.q_sum)
         else:
             self.q_sum_inv = np.linalg.pinv(self.q_sum)
@@ -121,34 +123,147 @@ class ProductDensity:
     def mean_shift(self, xi: Array, steps: int) -> Array:
         """Fixed-point (EM) steps xi <- (sum_k A_k^T A_k)^-1 sum_k A_k^T sum_i r_ki zs_ki, r = responsibilities;
         each step does not decrease the product density."""
-        x = np.atleast_2d(np.asarray(xi, float)).copy()
-        for _ in range(steps):
-            e, _, total = self._segments(x)
-            r = e / np.repeat(total, self.sizes, axis=1)
-            x = (r @ self.u_flat) @ self.q_sum_inv.T
-        return x
+        x = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
+        return _mean_shift_steps(x, int(steps), *self.kernel_tables(), self.u_flat, self.q_sum_inv)
 
     def sample(self, count: int, rng: np.random.Generator) -> Array:
         """Candidates drawn from the experts (importance sampling + Gaussian, Sec. 5.3.4), each term
-        in turn, mapped back to object body twists."""
+        in turn, mapped back to object body twists (least-norm for a marginal term's zero rows).
+
+        The draws are WeightedSamples.sample's, term after term (one uniform per sample, then its
+        Gaussian); the rest is one compiled kernel."""
         if count <= 0:
             return np.zeros((0, 6))
-        per = np.full(self.k, count // self.k)
+        per = np.full(self.k, count // self.k, dtype=np.int64)
         per[: count % self.k] += 1
-        out = []
-        for n, term in zip(per, self.terms):
+        uniforms, normals = [], []
+        for n in per:
             if n:
-                z = term.conditional.sample(int(n), rng)
-                if _invertible_map(term):
-                    out.append(np.linalg.solve(term.motion_map, z.T).T)
-                else:  # a marginal term (zero rows): the least-norm motion with the sampled modelled part
-                    out.append(np.linalg.lstsq(term.motion_map, z.T, rcond=None)[0].T)
-        return np.vstack(out)
+                uniforms.append(rng.random(int(n)))
+                normals.append(rng.standard_normal((int(n), 6)))
+        return _sample_terms(
+            self.samples,
+            self.weights,
+            self.starts,
+            self.sizes,
+            self.bandwidths,
+            self.maps,
+            self.invertible,
+            per,
+            np.concatenate(uniforms),
+            np.concatenate(normals),
+        )
 
 
 def _invertible_map(term: ExpertTerm) -> bool:
     """A term's motion map is an adjoint (invertible) unless a marginal expert zeroed some rows."""
     return bool(term.motion_map.any(axis=1).all())
+
+
+@njit(cache=True)
+def _kernel_tables_of(
+    z: Array, weights: Array, bandwidths: Array, maps: Array, starts: Array, sizes: Array
+) -> tuple[Array, Array, Array, Array]:
+    """ProductDensity's tables from its terms' samples, compiled: A_k = diag(1/h_k) M_k stacked
+    (6K, 6), the rows A_k^T zs_ki (N, 6) and constants c_ki = -||zs_ki||^2 / 2 + log w_ki + log
+    norm_k (N,) of the exponents of Eq. 5.24 (zs_ki = Z_ki / h_k), and sum_k A_k^T A_k (6, 6)."""
+    k_count, n = len(sizes), len(z)
+    a = np.empty((k_count, 6, 6))
+    for k in range(k_count):
+        for i in range(6):
+            for j in range(6):
+                a[k, i, j] = maps[k, i, j] / bandwidths[k, i]
+    u = np.empty((n, 6))
+    c = np.empty(n)
+    zs = np.empty(6)
+    for k in range(k_count):
+        log_norm = -0.5 * 6 * LOG_2PI
+        for i in range(6):
+            log_norm -= np.log(bandwidths[k, i])
+        for r in range(starts[k], starts[k] + sizes[k]):
+            square = 0.0
+            for i in range(6):
+                zs[i] = z[r, i] / bandwidths[k, i]
+                square += zs[i] * zs[i]
+            for j in range(6):
+                value = 0.0
+                for i in range(6):
+                    value += zs[i] * a[k, i, j]
+                u[r, j] = value
+            c[r] = -0.5 * square + np.log(weights[r]) + log_norm
+    q_sum = np.zeros((6, 6))
+    for k in range(k_count):
+        for i in range(6):
+            for m in range(6):
+                value = 0.0
+                for j in range(6):
+                    value += a[k, j, i] * a[k, j, m]
+                q_sum[i, m] += value
+    return a.reshape(k_count * 6, 6), u, c, q_sum
+
+
+@njit(cache=True)
+def _mean_shift_steps(
+    x: Array, steps: int, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, u: Array, q_sum_inv: Array
+) -> Array:
+    """ProductDensity.mean_shift's fixed-point steps, compiled: x <- Q^-1 sum_ki r_ki u_ki with the
+    responsibilities r_ki = e_ki / sum_i e_ki of each term's kernels at x."""
+    x = x.copy()
+    p_count = len(x)
+    weighted = np.empty(6)
+    for _ in range(steps):
+        e, _, total = _mixture_exponentials(x, u_t, c, a_flat, starts, sizes)
+        for p in range(p_count):
+            weighted[:] = 0.0
+            for k in range(len(starts)):
+                for i in range(starts[k], starts[k] + sizes[k]):
+                    r = e[p, i] / total[p, k]
+                    for j in range(6):
+                        weighted[j] += r * u[i, j]
+            for j in range(6):
+                value = 0.0
+                for m in range(6):
+                    value += weighted[m] * q_sum_inv[j, m]
+                x[p, j] = value
+    return x
+
+
+@njit(cache=True)
+def _sample_terms(
+    z: Array,
+    weights: Array,
+    starts: Array,
+    sizes: Array,
+    bandwidths: Array,
+    maps: Array,
+    invertible: Array,
+    counts: Array,
+    uniforms: Array,
+    normals: Array,
+) -> Array:
+    """ProductDensity.sample's candidates from its draws, compiled: per term, kernel i by the
+    inverse cdf of the weights at a uniform, plus h_k times a standard normal (Sec. 5.3.4), mapped
+    back through M_k (solved, or least-norm for a marginal term)."""
+    out = np.empty((len(uniforms), 6))
+    row = 0
+    for k in range(len(sizes)):
+        n = counts[k]
+        if n == 0:
+            continue
+        cdf = np.cumsum(weights[starts[k] : starts[k] + sizes[k]])
+        cdf /= cdf[-1]
+        picks = np.searchsorted(cdf, uniforms[row : row + n], side="right")
+        drawn = np.empty((6, n))
+        for s in range(n):
+            for j in range(6):
+                drawn[j, s] = z[starts[k] + picks[s], j] + normals[row + s, j] * bandwidths[k, j]
+        if invertible[k]:
+            motions = np.linalg.solve(maps[k], drawn)
+        else:
+            motions = np.linalg.lstsq(maps[k], drawn)[0]
+        out[row : row + n] = motions.T
+        row += n
+    return out
 
 
 @njit(cache=True)
@@ -215,6 +330,44 @@ def _maximise_generations(
     for gen in range(len(partners)):
         cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
         keep_better(pop, fit, cross, negative_log_product_density(cross, u_t, c, a_flat, starts, sizes))
+
+
+@njit(cache=True)
+def _maximise_refined(
+    pop: Array,
+    partners: Array,
+    masks: Array,
+    factor: float,
+    lower: Array,
+    upper: Array,
+    refine_members: int,
+    mean_shift_steps: int,
+    u_t: Array,
+    c: Array,
+    a_flat: Array,
+    starts: Array,
+    sizes: Array,
+    u: Array,
+    q_sum_inv: Array,
+) -> tuple[Array, float]:
+    """PoEPredictor.maximise without modes, compiled: differential evolution from pop (Appendix
+    C.1), mean-shift refinement of its refine_members best members, and the best of the DE's
+    best and the refined members: (xi (6,), log product density)."""
+    fit = negative_log_product_density(pop, u_t, c, a_flat, starts, sizes)
+    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes)
+    best = np.argmin(fit)
+    best_xi, best_value = pop[best].copy(), -fit[best]
+    members = pop[np.argsort(fit)[:refine_members]]
+    if mean_shift_steps > 0:
+        members = _mean_shift_steps(members, mean_shift_steps, u_t, c, a_flat, starts, sizes, u, q_sum_inv)
+    for p in range(len(members)):
+        for j in range(6):
+            members[p, j] = min(max(members[p, j], lower[j]), upper[j])
+    values = -negative_log_product_density(members, u_t, c, a_flat, starts, sizes)
+    for p in range(len(members)):
+        if values[p] > best_value:
+            best_xi, best_value = members[p].copy(), values[p]
+    return best_xi, best_value
 
 
 class PoEPredictor:
@@ -484,12 +637,19 @@ class PoEPredictor:
         terms = [term for expert in self.experts_ for term in expert.prepare(context)]
         return ProductDensity(terms) if terms else None
 
-    def maximise(self, product: ProductDensity, rng: np.random.Generator, want_modes: bool = False):
-        """(best xi (6,), its log density, [(xi, log density) of other distinct modes]) by DE + mean shift."""
+    def maximise(
+        self, product: ProductDensity, rng: np.random.Generator, want_modes: bool = False, compiled: bool = True
+    ):
+        """(best xi (6,), its log density, [(xi, log density) of other distinct modes]) by DE + mean shift.
+
+        Without modes (and for a product of at most 7 terms) all after the seeds runs as one
+        compiled kernel (_maximise_compiled), unless compiled is False."""
         pop_size = max(int(self.population), 6)
         seeds = [np.zeros((1, 6)), product.mean_shift(np.zeros((1, 6)), 1)]
         seeds.append(product.sample(pop_size - 2 - pop_size // 4, rng))
         init = np.vstack(seeds)
+        if compiled and not want_modes and product.compiled_generations:
+            return self._maximise_compiled(product, init, pop_size, rng)
         result = differential_evolution(
             lambda x: -product.log_density(x),
             self.lower_,
@@ -522,6 +682,31 @@ class PoEPredictor:
                 kept.append(int(i))
             modes = [(candidates[i], float(scores[i])) for i in kept if i != best]
         return candidates[best], float(scores[best]), modes
+
+    def _maximise_compiled(self, product: ProductDensity, init: Array, pop_size: int, rng: np.random.Generator):
+        """maximise without modes as one compiled kernel: the same draws, in the same order, as
+        differential_evolution's (the uniform fill of the population, then generation_draws), and
+        the same selection, refinement and choice of the best (the values to rounding: the
+        compiled mean shift sums in another order than numpy's matrix products)."""
+        lower, upper = self.lower_, self.upper_
+        pop = np.clip(init[:pop_size], lower, upper)
+        if len(pop) < pop_size:
+            pop = np.vstack([pop, rng.uniform(lower, upper, (pop_size - len(pop), len(lower)))])
+        partners, masks = generation_draws(rng, int(self.generations), len(pop), len(lower), self.de_crossover)
+        xi, value = _maximise_refined(
+            np.ascontiguousarray(pop),
+            partners,
+            masks,
+            float(self.de_factor),
+            lower,
+            upper,
+            max(int(self.refine_members), 1),
+            int(self.mean_shift_steps),
+            *product.kernel_tables(),
+            product.u_flat,
+            product.q_sum_inv,
+        )
+        return xi, float(value), []
 
     def predict(
         self,

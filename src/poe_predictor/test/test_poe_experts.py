@@ -419,6 +419,79 @@ def test_compiled_generations_are_the_python_loop_on_a_product():
     assert runs[1].fun < -product.log_density(np.zeros((1, 6)))[0]
 
 
+def _random_product(rng, sizes=(3, 40, 9), marginal=True):
+    terms = []
+    for size in sizes:
+        weights = rng.random(size)
+        conditional = WeightedSamples(rng.normal(size=(size, 6)) * 0.01, weights / weights.sum(), np.full(6, 0.004))
+        terms.append(
+            ExpertTerm(rb.adjoint(rb.make_transform(rb.so3_exp(rng.normal(size=3)), [0.0, 0.02, 0.0])), conditional)
+        )
+    if marginal:  # a term knowing only the first three dimensions of its frame's motion
+        motion_map = rb.adjoint(rb.make_transform(rb.so3_exp(rng.normal(size=3)), [0.01, 0.0, 0.0]))
+        motion_map[3:] = 0.0
+        z = rng.normal(size=(5, 6)) * 0.01
+        z[:, 3:] = 0.0
+        terms.append(ExpertTerm(motion_map, WeightedSamples(z, np.full(5, 0.2), np.full(6, 0.006))))
+    return ProductDensity(terms)
+
+
+def test_the_compiled_maximisation_is_the_python_one():
+    # PoEPredictor.maximise's compiled kernel (DE, mean-shift refinement, choice of the best) must
+    # find what its numpy path finds from the same draws, to rounding.
+    rng = np.random.default_rng(5)
+    predictor = PoEPredictor(seed=1)
+    predictor.lower_, predictor.upper_ = np.full(6, -0.03), np.full(6, 0.03)
+    for trial in range(6):
+        product = _random_product(rng, marginal=trial % 2 == 0)
+        fast = predictor.maximise(product, np.random.default_rng(trial))
+        slow = predictor.maximise(product, np.random.default_rng(trial), compiled=False)
+        np.testing.assert_allclose(fast[0], slow[0], rtol=0, atol=1e-12)
+        assert fast[1] == pytest.approx(slow[1], rel=1e-12)
+        assert fast[1] == pytest.approx(product.log_density(fast[0])[0], rel=1e-12)
+        assert fast[1] > product.log_density(np.zeros((1, 6)))[0]
+
+
+def test_sampling_a_product_draws_each_term_in_turn():
+    # ProductDensity.sample: term k's share of the count from WeightedSamples.sample, in term
+    # order from one generator, mapped back through M_k (solved; least-norm for a marginal term).
+    product = _random_product(np.random.default_rng(8))
+    drawn = product.sample(11, np.random.default_rng(4))
+    rng = np.random.default_rng(4)
+    expected = []
+    for count, term in zip([3, 3, 3, 2], product.terms):
+        z = term.conditional.sample(count, rng)
+        expected.append(np.linalg.lstsq(term.motion_map, z.T, rcond=None)[0].T)
+    np.testing.assert_allclose(drawn, np.vstack(expected), rtol=1e-12, atol=1e-15)
+
+
+def test_one_query_serves_the_neighbours_the_correction_and_all_frames():
+    # With the linear correction on, one unbounded k-d tree query gives the same neighbours and
+    # weights as the bounded query without it, inside d_max and out of it; condition_many is
+    # condition row by row.
+    rng = np.random.default_rng(21)
+    y = rng.normal(size=(3000, 3))
+    z = np.hstack([y @ rng.normal(size=(3, 2)), rng.normal(size=(3000, 4))])
+    params = {"bandwidth_scale": 0.3, "d_max": 4.0, "max_neighbours": 24, "min_neighbours": 4}
+    plain = ConditionalKDE(**params).fit(y, z)
+    corrected = ConditionalKDE(**params, linear_correction_neighbours=64, linear_correction_reach=1e9).fit(y, z)
+    queries = np.vstack([rng.normal(size=(20, 3)), [[9.0, 9.0, 9.0], [0.0, 0.0, 40.0]]])
+    extrapolated = []
+    for query in queries:
+        a, b = plain.condition(query), corrected.condition(query)
+        np.testing.assert_array_equal(a.weights, b.weights)
+        assert a.extrapolated == b.extrapolated
+        assert not np.array_equal(a.z, b.z)  # the correction moved the samples
+        extrapolated.append(a.extrapolated)
+    assert any(extrapolated) and not all(extrapolated)
+    for kde in (plain, corrected):
+        for one, many in zip([kde.condition(q) for q in queries], kde.condition_many(queries)):
+            np.testing.assert_array_equal(one.z, many.z)
+            np.testing.assert_array_equal(one.weights, many.weights)
+            np.testing.assert_array_equal(one.bandwidths, many.bandwidths)
+    assert plain.condition_many(np.zeros((0, 3))) == []
+
+
 def test_differential_evolution_minimises_and_is_seeded():
     def rosenbrock(x):
         return (1 - x[:, 0]) ** 2 + 100 * (x[:, 1] - x[:, 0] ** 2) ** 2
