@@ -64,7 +64,12 @@ import numpy as np
 from numba import njit
 
 from poe_predictor import representation as rep
-from poe_predictor.differential_evolution import crossover_vectors, differential_evolution, keep_better
+from poe_predictor.differential_evolution import (
+    crossover_vectors,
+    differential_evolution,
+    generation_draws,
+    keep_better,
+)
 from poe_predictor.metrics import sample_volume
 from poe_predictor.prediction import Prediction, PredictionInputError, check_shape_kind, validate_push_request
 from poe_predictor.product_of_experts import negative_log_product_density
@@ -492,6 +497,103 @@ def _physics_generations(
         keep_better(pop, fit, cross, cost)
 
 
+@njit(cache=True)
+def _step_costs(
+    x: Array,
+    energy_tables: tuple,
+    temperature: float,
+    com_to_body: Array,
+    with_product: bool,
+    product_tables: tuple,
+) -> Array:
+    """step_objective's objective, compiled: E(q)/kT - log product density (Eq. 6.9) at twists x (P,6)."""
+    cost = _fused_step_energies(x, *energy_tables) / temperature
+    if with_product:
+        cost = cost + negative_log_product_density(x @ com_to_body.T, *product_tables)
+    return cost
+
+
+@njit(cache=True)
+def _minimise_step(
+    seeds: Array,
+    fill: Array,
+    partners: Array,
+    masks: Array,
+    refine: bool,
+    kept: int,
+    refine_fill: Array,
+    refine_partners: Array,
+    refine_masks: Array,
+    bound: Array,
+    factor: float,
+    refine_width: float,
+    polish_iterations: int,
+    energy_tables: tuple,
+    temperature: float,
+    com_to_body: Array,
+    with_product: bool,
+    product_tables: tuple,
+) -> Array:
+    """_PhysicsRollout._minimise, compiled: differential evolution over [-bound, bound] from the
+    seeds and uniform fills (Appendix C.1), a second one in the box shrunk by refine_width around
+    its best from its best `kept` members, a compass search (12 probes, halving the step when none
+    is better), and the identity if that is no worse. fill and refine_fill are uniforms in [0, 1)."""
+    n = len(bound)
+    lower, upper = -bound, bound
+    pop = np.empty((len(seeds) + len(fill), n))
+    for i in range(len(seeds)):
+        for j in range(n):
+            pop[i, j] = min(max(seeds[i, j], lower[j]), upper[j])
+    for i in range(len(fill)):
+        for j in range(n):
+            pop[len(seeds) + i, j] = lower[j] + (upper[j] - lower[j]) * fill[i, j]
+    fit = _step_costs(pop, energy_tables, temperature, com_to_body, with_product, product_tables)
+    _physics_generations(
+        pop, fit, partners, masks, factor, lower, upper, energy_tables, temperature, com_to_body,
+        with_product, product_tables,
+    )  # fmt: skip
+    if refine:
+        best = np.argmin(fit)
+        width = bound * refine_width
+        low = np.maximum(pop[best] - width, lower)
+        high = np.minimum(pop[best] + width, upper)
+        order = np.argsort(fit)[:kept]
+        refined = np.empty((kept + len(refine_fill), n))
+        for i in range(kept):
+            for j in range(n):
+                refined[i, j] = min(max(pop[order[i], j], low[j]), high[j])
+        for i in range(len(refine_fill)):
+            for j in range(n):
+                refined[kept + i, j] = low[j] + (high[j] - low[j]) * refine_fill[i, j]
+        pop = refined
+        fit = _step_costs(pop, energy_tables, temperature, com_to_body, with_product, product_tables)
+        _physics_generations(
+            pop, fit, refine_partners, refine_masks, factor, low, high, energy_tables, temperature,
+            com_to_body, with_product, product_tables,
+        )  # fmt: skip
+    best = np.argmin(fit)
+    best_x, best_f = pop[best].copy(), fit[best]
+    step = bound * refine_width * 0.5
+    probes = np.empty((2 * n, n))
+    for _ in range(polish_iterations):
+        for d in range(2 * n):
+            for j in range(n):
+                offset = 0.0 if d % n != j else (step[j] if d < n else -step[j])
+                probes[d, j] = min(max(best_x[j] + offset, lower[j]), upper[j])
+        values = _step_costs(probes, energy_tables, temperature, com_to_body, with_product, product_tables)
+        k = np.argmin(values)
+        if values[k] < best_f:
+            best_x, best_f = probes[k].copy(), values[k]
+        else:
+            step = step * 0.5
+    if (
+        _step_costs(np.zeros((1, n)), energy_tables, temperature, com_to_body, with_product, product_tables)[0]
+        <= best_f
+    ):
+        best_x = np.zeros(n)
+    return best_x
+
+
 # Tables of an empty product (physics alone), typed as ProductDensity.kernel_tables.
 _NO_PRODUCT = (np.zeros((6, 0)), np.zeros(0), np.zeros((0, 6)), np.zeros(0, np.int64), np.zeros(0, np.int64))
 
@@ -607,6 +709,62 @@ class _PhysicsRollout:
         follow = np.zeros(6)
         follow[:3] = b[:3, :3].T @ (a1[:3, 3] - a[:3, 3])
         seeds = np.clip(np.stack([np.zeros(6), prev_motion, follow]), -bound, bound)
+        if run_generations is not None:
+            best_x = self._minimise_compiled(seeds, bound, rng, energy_tables, com_to_body, product)
+        else:
+            best_x = self._minimise(objective, run_generations, seeds, bound, rng)
+        best = physics.body_motions(best_x[None])
+        energy = float(step_energies(best_x, energy_tables)[0])
+        expert_ld = float(product.log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
+        return StepResult(best[0], energy, expert_ld, True)
+
+    def _minimise_compiled(
+        self,
+        seeds: Array,
+        bound: Array,
+        rng: np.random.Generator,
+        energy_tables: tuple,
+        com_to_body: Array,
+        product: Any,
+    ) -> Array:
+        """_minimise as one compiled kernel (_minimise_step), from the same draws in the same order
+        (differential_evolution's uniform fills are lower + (upper - lower) * a uniform, as numpy's)."""
+        size = max(int(self.population_size), 4)
+        n = len(bound)
+        fill = rng.random((max(size - len(seeds), 0), n))
+        partners, masks = generation_draws(rng, int(self.generations), size, n, self.de_crossover)
+        refine = int(self.refine_generations) > 0
+        kept = min(self.population_size // 2, size)
+        refine_fill = rng.random((size - kept, n)) if refine else np.zeros((0, n))
+        refine_partners, refine_masks = (
+            generation_draws(rng, int(self.refine_generations), size, n, self.de_crossover)
+            if refine
+            else (np.zeros((0, size, 3), np.int64), np.zeros((0, size, n), np.bool_))
+        )
+        return _minimise_step(
+            np.ascontiguousarray(seeds[:size]),
+            fill,
+            partners,
+            masks,
+            refine,
+            kept,
+            refine_fill,
+            refine_partners,
+            refine_masks,
+            bound,
+            float(self.de_factor),
+            float(self.refine_width),
+            int(self.polish_iterations),
+            energy_tables,
+            float(self.temperature),
+            np.ascontiguousarray(com_to_body),
+            product is not None,
+            _NO_PRODUCT if product is None else product.kernel_tables(),
+        )
+
+    def _minimise(self, objective: Callable, run_generations: Any, seeds: Array, bound: Array, rng) -> Array:
+        """The step's minimum of the objective: DE over the box, a second DE in a box shrunk
+        around the best, a compass search; the identity if that is no worse."""
         result = differential_evolution(
             objective,
             -bound,
@@ -644,13 +802,9 @@ class _PhysicsRollout:
                 best_x, best_f = probes[k], float(values[k])
             else:
                 step = step * 0.5
-        result.fun = best_f
-        if objective(np.zeros((1, 6)))[0] <= result.fun:  # keep the object still unless moving is better
+        if objective(np.zeros((1, 6)))[0] <= best_f:  # keep the object still unless moving is better
             best_x = np.zeros(6)
-        best = physics.body_motions(best_x[None])
-        energy = float(step_energies(best_x, energy_tables)[0])
-        expert_ld = float(product.log_density((best_x @ com_to_body.T)[None])[0]) if product is not None else 0.0
-        return StepResult(best[0], energy, expert_ld, True)
+        return best_x
 
     def _at_rest_step(self, physics: SimplifiedPhysics, b: Array, b_prev: Array, a: Array, a1: Array) -> bool:
         """An approach step the DE can skip: the object rested in the previous step, stands on the

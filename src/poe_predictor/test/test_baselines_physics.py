@@ -122,6 +122,30 @@ def test_compiled_physics_generations_are_the_python_loop(with_product):
     assert runs[1].fun < objective(np.zeros((1, 6)))[0]
 
 
+@pytest.mark.parametrize("with_product", [False, True], ids=["physics", "physics_poe"])
+def test_the_compiled_step_minimisation_is_the_python_one(with_product):
+    # A step's minimisation (two DEs, compass search, the identity check) as one compiled kernel
+    # must end where the Python loop ends from the same generator, to the bit.
+    rng = np.random.default_rng(9)
+    physics = SimplifiedPhysics(ObjectShape.standard_polyflap(), num_particles=200, seed=1)
+    b = rb.make_transform(rb.so3_exp([0.05, -0.02, 0.8]), [0.1, 0.3, 0.001])
+    b_prev = b @ rb.se3_exp([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
+    finger = rb.make_transform(np.eye(3), b[:3, 3] + [0.0, -0.04, 0.03])
+    tables = physics.step_energy_tables(b, b_prev, finger)
+    com_to_body = rb.adjoint(physics.com_frame)
+    weights = rng.random(30)
+    conditional = WeightedSamples(rng.normal(size=(30, 6)) * 0.003, weights / weights.sum(), np.full(6, 0.004))
+    product = ProductDensity([ExpertTerm(np.eye(6), conditional)]) if with_product else None
+    objective, compiled = step_objective(tables, 0.01, com_to_body, product)
+    bound = np.array([0.01] * 3 + [0.25] * 3)
+    seeds = np.stack([np.zeros(6), np.full(6, 0.001), [0.004, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    for predictor in (PhysicsPredictor(temperature=0.01, seed=2), PhysicsPredictor(temperature=0.01, refine_generations=0)):
+        slow = predictor._minimise(objective, compiled, seeds, bound, np.random.default_rng(4))
+        fast = predictor._minimise_compiled(seeds, bound, np.random.default_rng(4), tables, com_to_body, product)
+        assert np.array_equal(slow, fast)
+        assert objective(fast[None])[0] < objective(np.zeros((1, 6)))[0]
+
+
 def test_finger_sliding_work_is_the_tangential_slip_under_the_finger():
     physics = SimplifiedPhysics(BOX, num_particles=50, weights=EnergyWeights(finger_friction=5.0), seed=0)
     b = rb.pose_vector_to_matrix(BOX_POSE)
