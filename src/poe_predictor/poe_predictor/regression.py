@@ -39,14 +39,10 @@ Array = np.ndarray
 def regression_inputs(finger_t: Array, finger_t1: Array, object_t: Array) -> Array:
     """The 18-D input of Eq. 5.29 for (..., 4, 4) poses: [T^{A_t,B_t}, T^{B_t,O}, T^{A_t,A_t+1}]."""
     a_inv = rb.transform_inverse(finger_t)
-    return np.concatenate(
-        [
-            rep.transform_to_vector6(a_inv @ object_t),
-            rep.transform_to_vector6(rb.transform_inverse(object_t)),  # O = world frame
-            rep.transform_to_vector6(a_inv @ finger_t1),
-        ],
-        axis=-1,
-    )
+    # The three transforms side by side, converted in one call (scipy's per-call cost dominates a step).
+    parts = np.stack([a_inv @ object_t, rb.transform_inverse(object_t), a_inv @ finger_t1], axis=-3)  # O = world
+    vectors = rep.transform_to_vector6(parts)  # (..., 3, 6)
+    return vectors.reshape(vectors.shape[:-2] + (18,))
 
 
 def _single_kind(kinds: list[str]) -> str:
