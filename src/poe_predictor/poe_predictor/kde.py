@@ -19,7 +19,7 @@ Deviations (for speed and robustness, documented here):
   (a polyflap model predicting a box, Experiment 5);
 - optionally (linear_correction_neighbours > 0) the samples Z_i of a conditional are moved to
   the query along a local-linear fit before they make the mixture, where the query is within
-  linear_correction_reach of the data (ConditionalKDE._linear_correction);
+  linear_correction_reach of the data (_ridge_moved);
 - Eq. 5.24 is given with its normalising constant (2 pi)^{-L/2} |C_Z|^{-1/2}, so that p(Z|Y) is a
   density in Z (it integrates to 1).
 """
@@ -117,7 +117,7 @@ class ConditionalKDE:
     experts do far from their samples). linear_correction_neighbours (0: off, the thesis),
     linear_correction_ridge, linear_correction_reach and linear_correction_dims (the dimensions of
     Z it moves, None: all): the local-linear correction of the conditional's samples (see
-    _linear_correction).
+    _ridge_moved).
     """
 
     def __init__(
@@ -203,56 +203,46 @@ class ConditionalKDE:
         else:
             dist, idx = self.tree_.query(q, k=k_near, distance_upper_bound=radius)
         dist, idx = dist.reshape(len(q), -1), idx.reshape(len(q), -1)
+        dims = (
+            np.arange(self.z_.shape[1])
+            if self.linear_correction_dims is None
+            else np.array(self.linear_correction_dims)
+        )
         out = []
         for f in range(len(q)):
-            inside = int(np.count_nonzero(dist[f, :k_near] < radius))
-            extrapolated = inside < k_min
-            if not extrapolated:
-                d_near, i_near = dist[f, :inside], idx[f, :inside]
-            elif k_fit > 0:
-                d_near, i_near = dist[f, :k_min], idx[f, :k_min]
-            else:
+            rows = (dist[f], idx[f])
+            result = self._weighted(q[f], *rows, k_near, k_fit, dims)
+            if result is None:  # extrapolated, and a bounded query: the min_neighbours nearest anyway
                 d_near, i_near = self.tree_.query(q[f], k=k_min)
-                d_near, i_near = np.atleast_1d(d_near), np.atleast_1d(i_near)
-            out.append(self._weighted(q[f], d_near, i_near, extrapolated, idx[f, :k_fit]))
+                result = self._weighted(q[f], np.atleast_1d(d_near), np.atleast_1d(i_near), k_min, 0, dims)
+            out.append(result)
         return out
 
-    def _weighted(self, q: Array, dist: Array, idx: Array, extrapolated: bool, fit_idx: Array) -> WeightedSamples:
-        """The conditional from the query's neighbours (distances dist, indices idx) and the
-        linear correction's (fit_idx)."""
-        d = dist**2  # Eq. 5.21 (squared Mahalanobis distance)
-        w = np.exp(-0.5 * (d - d.min()))  # Eq. 5.23, shifted for numerical range
-        h_z = self.h_z_
-        if extrapolated and self.extrapolation_widening:
-            # Far from every sample the expert knows less: widen its kernels by the distance ratio.
-            ratio = float(dist.min()) / np.sqrt(self.d_max)
-            if ratio > self.widening_threshold:
-                h_z = h_z * max(1.0, ratio)
-        z = self.z_[idx]
-        # How far out the query is: the min_neighbours-th nearest sample's distance over sqrt(d_max)
-        # (at most 1 when the conditional is not extrapolated).
-        reach = float(dist.max()) / np.sqrt(self.d_max) if extrapolated else 1.0
-        if self.linear_correction_neighbours > 0 and reach <= self.linear_correction_reach:
-            z = self._linear_correction(q, fit_idx, idx, z)
-        return WeightedSamples(z, w / w.sum(), h_z, extrapolated)
-
-    def _linear_correction(self, q: Array, near: Array, idx: Array, z: Array) -> Array:
-        """Samples moved to the query along a local-linear fit: z_i + B^T (q - y_i).
-
-        B is a ridge regression of Z on the bandwidth-scaled Y over the
-        linear_correction_neighbours nearest samples `near` (the regression adjustment of
-        approximate Bayesian computation, Beaumont et al. 2002), so that a conditional between
-        samples interpolates their motions instead of copying the nearest. The moved samples are
-        clipped to the range of Z over those neighbours, so that a fit never predicts a motion
-        beyond every motion seen near the query. condition() applies it only where the query's
-        min_neighbours-th nearest sample lies within linear_correction_reach * sqrt(d_max)
-        (reach 1: conditionals that are not extrapolated): farther out the fit extrapolates
-        along directions its neighbours do not vary in (other shapes, other push directions).
-        Only the dimensions linear_correction_dims of Z are moved (None: all); the others keep
-        the samples' values. A deviation from the thesis (Eq. 5.24 uses the Z_i as they are).
-        """
-        dims = np.arange(z.shape[1]) if self.linear_correction_dims is None else np.array(self.linear_correction_dims)
-        return _ridge_moved(q, self.y_, self.z_, self.h_y_, near, idx, z, dims, self.linear_correction_ridge)
+    def _weighted(
+        self, q: Array, dist: Array, idx: Array, k_near: int, k_fit: int, dims: Array
+    ) -> WeightedSamples | None:
+        """The conditional from a query's sorted neighbour distances and indices (Eqs. 5.21-5.23),
+        None when it is extrapolated and the rows do not hold the min_neighbours nearest."""
+        z, weights, h_z, extrapolated, ok = _conditional_samples(
+            q,
+            dist,
+            idx,
+            k_near,
+            min(self.min_neighbours, self.n_samples),
+            k_fit,
+            self.d_max,
+            self.y_,
+            self.z_,
+            self.h_y_,
+            self.h_z_,
+            self.extrapolation_widening,
+            self.widening_threshold,
+            self.linear_correction_neighbours > 0,
+            self.linear_correction_reach,
+            self.linear_correction_ridge,
+            dims,
+        )
+        return WeightedSamples(z, weights, h_z, extrapolated) if ok else None
 
     # State for model files.
 
@@ -286,9 +276,20 @@ class ConditionalKDE:
 def _ridge_moved(
     q: Array, y: Array, z_all: Array, h_y: Array, near: Array, idx: Array, z: Array, dims: Array, ridge: float
 ) -> Array:
-    """ConditionalKDE._linear_correction's fit and move, compiled: over the samples `near`, the
-    ridge regression B of Z[:, dims] on Y / h_y (centred), then z_i[dims] + (q - y_i / h_y) B for
-    the conditional's samples idx, clipped to the range of Z[near, dims]."""
+    """The linear correction: the conditional's samples z (those of `idx`) moved to the query q
+    along a local-linear fit, z_i + B^T (q - y_i / h_y), in the dimensions `dims` of Z.
+
+    B is a ridge regression (ridge) of Z[:, dims] on the bandwidth-scaled Y (centred) over the
+    linear_correction_neighbours nearest samples `near` (the regression adjustment of approximate
+    Bayesian computation, Beaumont et al. 2002), so that a conditional between samples
+    interpolates their motions instead of copying the nearest. The moved samples are clipped to
+    the range of Z over those neighbours, so that a fit never predicts a motion beyond every
+    motion seen near the query. ConditionalKDE applies it only where the query's
+    min_neighbours-th nearest sample lies within linear_correction_reach * sqrt(d_max) (reach 1:
+    conditionals that are not extrapolated): farther out the fit extrapolates along directions
+    its neighbours do not vary in (other shapes, other push directions). Only the dimensions
+    linear_correction_dims of Z are moved (None: all); the others keep the samples' values. A
+    deviation from the thesis (Eq. 5.24 uses the Z_i as they are)."""
     m, k, d = len(near), y.shape[1], len(dims)
     ys = np.empty((m, k))
     zs = np.empty((m, d))
@@ -317,3 +318,57 @@ def _ridge_moved(
                 value += offset[a] * slope[a, j]
             moved[i, dims[j]] = min(max(value, low[j]), high[j])
     return moved
+
+
+@njit(cache=True)
+def _conditional_samples(
+    q: Array,
+    dist: Array,
+    idx: Array,
+    k_near: int,
+    k_min: int,
+    k_fit: int,
+    d_max: float,
+    y: Array,
+    z_all: Array,
+    h_y: Array,
+    h_z: Array,
+    widening: bool,
+    widening_threshold: float,
+    correct: bool,
+    correction_reach: float,
+    ridge: float,
+    dims: Array,
+) -> tuple[Array, Array, Array, bool, bool]:
+    """ConditionalKDE's conditional from a query's neighbours (distances dist, indices idx, sorted
+    ascending; the first k_fit are the correction's), compiled: (Z_i, normalised w_i, h_Z,
+    extrapolated, ok). The neighbours are those of the k_near nearest within sqrt(d_max) (Eq.
+    5.21); fewer than k_min: the k_min nearest, extrapolated, kernels widened by the distance
+    ratio above widening_threshold; ok is False when that case needs rows dist does not hold (a
+    bounded query's). Weights exp(-(d_i - d_min) / 2) (Eq. 5.23, shifted for numerical range)."""
+    radius = np.sqrt(d_max)
+    inside = 0
+    for i in range(min(k_near, len(dist))):
+        if dist[i] < radius:
+            inside += 1
+    extrapolated = inside < k_min
+    count = k_min if extrapolated else inside
+    if extrapolated and (len(dist) < k_min or not np.isfinite(dist[k_min - 1])):
+        return np.empty((0, z_all.shape[1])), np.empty(0), h_z, True, False
+    d = dist[:count] ** 2  # Eq. 5.21 (squared Mahalanobis distance)
+    weights = np.exp(-0.5 * (d - d.min()))  # Eq. 5.23
+    weights /= weights.sum()
+    bandwidths = h_z
+    if extrapolated and widening:
+        # Far from every sample the expert knows less: widen its kernels by the distance ratio.
+        ratio = dist[0] / radius
+        if ratio > widening_threshold:
+            bandwidths = h_z * max(1.0, ratio)
+    chosen = idx[:count]
+    z = z_all[chosen]
+    # How far out the query is: the min_neighbours-th nearest sample's distance over sqrt(d_max)
+    # (at most 1 when the conditional is not extrapolated).
+    reach = dist[count - 1] / radius if extrapolated else 1.0
+    if correct and reach <= correction_reach:
+        z = _ridge_moved(q, y, z_all, h_y, idx[:k_fit], chosen, z, dims, ridge)
+    return z, weights, bandwidths, extrapolated, True

@@ -381,7 +381,7 @@ class PoEPredictor:
     tuning pools, seed 11, and measured at full size in all nine experiments, results/README.md:
     Exp. 4 poe 0.457 -> 0.357, Exp. 1 0.176 -> 0.168, the rest within +-0.011; 1.0 widens
     always, the earlier default); linear_correction_neighbours, linear_correction_ridge,
-    linear_correction_reach (kde.ConditionalKDE._linear_correction, of the global expert only: its
+    linear_correction_reach (kde._ridge_moved, the global expert's linear correction: its
     conditional's samples are moved to the query along a ridge fit over its 128 nearest samples,
     where the query's min_neighbours-th nearest sample is within reach * sqrt(d_max); 0
     neighbours = the thesis' Eq. 5.24. Chosen on independent tuning pools, seed 11, 1000

@@ -139,7 +139,10 @@ def test_the_compiled_step_minimisation_is_the_python_one(with_product):
     objective, compiled = step_objective(tables, 0.01, com_to_body, product)
     bound = np.array([0.01] * 3 + [0.25] * 3)
     seeds = np.stack([np.zeros(6), np.full(6, 0.001), [0.004, 0.0, 0.0, 0.0, 0.0, 0.0]])
-    for predictor in (PhysicsPredictor(temperature=0.01, seed=2), PhysicsPredictor(temperature=0.01, refine_generations=0)):
+    for predictor in (
+        PhysicsPredictor(temperature=0.01, seed=2),
+        PhysicsPredictor(temperature=0.01, refine_generations=0),
+    ):
         slow = predictor._minimise(objective, compiled, seeds, bound, np.random.default_rng(4))
         fast = predictor._minimise_compiled(seeds, bound, np.random.default_rng(4), tables, com_to_body, product)
         assert np.array_equal(slow, fast)
