@@ -72,7 +72,7 @@ from poe_predictor.differential_evolution import (
 )
 from poe_predictor.metrics import sample_volume
 from poe_predictor.prediction import Prediction, PredictionInputError, check_shape_kind, validate_push_request
-from poe_predictor.product_of_experts import negative_log_product_density
+from poe_predictor.product_of_experts import moved_pose, negative_log_product_density
 from poe_predictor.reductions import sum8
 from pushcell_common import rigid_body as rb
 from pushcell_common.rigid_body_compiled import se3_exp_into
@@ -848,20 +848,13 @@ class _PhysicsRollout:
                 b[t + 1] = b[t]  # q = identity, E = 0
                 continue
             step = self._solve_step(physics, b[t], b_prev, a[t], a[t + 1], rng, product)
-            b[t + 1] = _orthonormalise(b[t] @ step.body_motion)
+            b[t + 1] = moved_pose(np.ascontiguousarray(b[t]), np.ascontiguousarray(step.body_motion))
             log_densities[t + 1] = -step.energy / self.temperature + step.expert_log_density
             self.last_energies_[t + 1] = step.energy
             self.optimised_steps_ += 1
         poses = rb.matrix_to_pose_vector(b)
         modes = [(1.0, poses.copy())] if num_modes > 0 else []
         return Prediction(object_poses=poses, log_densities=log_densities, modes=modes)
-
-
-def _orthonormalise(t: Array) -> Array:
-    u, _, vt = np.linalg.svd(t[:3, :3])
-    out = t.copy()
-    out[:3, :3] = u @ vt
-    return out
 
 
 class PhysicsPredictor(_PhysicsRollout):

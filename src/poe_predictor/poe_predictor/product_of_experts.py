@@ -42,6 +42,7 @@ from poe_predictor.kde import LOG_2PI, ConditionalKDE
 from poe_predictor.prediction import Prediction, check_shape_kind, validate_push_request
 from poe_predictor.reductions import exp_shifted_in_place, max8, sum8
 from pushcell_common import rigid_body as rb
+from pushcell_common.rigid_body_compiled import se3_exp_into
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
 
@@ -774,7 +775,7 @@ class PoEPredictor:
                 alt_xi, alt_logp = max(alternatives, key=lambda m: m[1])
                 weight = float(1.0 / (1.0 + np.exp(min(logp - alt_logp, 700.0))))
                 branches.append((weight, t, alt_xi))
-            b = _orthonormalise(b @ rb.se3_exp(xi))
+            b = _moved_by_twist(b, np.ascontiguousarray(xi, dtype=float))
             poses.append(b)
             logs.append(logp)
         return np.stack(poses), logs, branches
@@ -820,11 +821,26 @@ class PoEPredictor:
         return predictor
 
 
-def _orthonormalise(t: Array) -> Array:
-    u, _, vt = np.linalg.svd(t[:3, :3])
-    out = t.copy()
+@njit(cache=True)
+def moved_pose(pose: Array, motion: Array) -> Array:
+    """pose @ motion (4x4 each) with its rotation replaced by the nearest rotation matrix (by SVD),
+    so that the rounding of a long open-loop rollout does not accumulate into a skewed pose."""
+    out = pose @ motion
+    u, _, vt = np.linalg.svd(out[:3, :3])
     out[:3, :3] = u @ vt
     return out
+
+
+@njit(cache=True)
+def _moved_by_twist(pose: Array, twist: Array) -> Array:
+    """moved_pose by the body motion e^(twist^) (Appendix A.3.2)."""
+    motion = np.eye(4)
+    rot = np.empty((3, 3))
+    trans = np.empty(3)
+    se3_exp_into(twist, rot, trans)
+    motion[:3, :3] = rot
+    motion[:3, 3] = trans
+    return moved_pose(pose, motion)
 
 
 def _limit_rest(y: Array, z: Array, fraction: float, rng: np.random.Generator) -> tuple[Array, Array]:
