@@ -491,10 +491,9 @@ def _physics_generations(
     _PhysicsRollout._solve_step's objective (the same kernels, numpy's matrix product)."""
     for gen in range(len(partners)):
         cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
-        cost = _fused_step_energies(cross, *energy_tables) / temperature
-        if with_product:
-            cost = cost + negative_log_product_density(cross @ com_to_body.T, *product_tables)
-        keep_better(pop, fit, cross, cost)
+        keep_better(
+            pop, fit, cross, _step_costs(cross, energy_tables, temperature, com_to_body, with_product, product_tables)
+        )
 
 
 @njit(cache=True)

@@ -91,20 +91,24 @@ def test_fused_step_energy_equals_the_work_terms():
         np.testing.assert_allclose(fused, terms["energy"], rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("with_product", [False, True], ids=["physics", "physics_poe"])
-def test_compiled_physics_generations_are_the_python_loop(with_product):
-    # step_objective's compiled loop (_physics_generations: E/kT, and the product for physics_poe)
-    # must give the population and fitness of differential_evolution's own loop, to the bit.
-    rng = np.random.default_rng(5)
+def _flap_step(rng):
+    """A physics step of the standard polyflap with a finger beside it: (energy tables, COM-to-body
+    adjoint, a one-term product of random kernels)."""
     physics = SimplifiedPhysics(ObjectShape.standard_polyflap(), num_particles=200, seed=1)
     b = rb.make_transform(rb.so3_exp([0.05, -0.02, 0.8]), [0.1, 0.3, 0.001])
     b_prev = b @ rb.se3_exp([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
     finger = rb.make_transform(np.eye(3), b[:3, 3] + [0.0, -0.04, 0.03])
-    tables = physics.step_energy_tables(b, b_prev, finger)
-    com_to_body = rb.adjoint(physics.com_frame)
     weights = rng.random(30)
     conditional = WeightedSamples(rng.normal(size=(30, 6)) * 0.003, weights / weights.sum(), np.full(6, 0.004))
     product = ProductDensity([ExpertTerm(np.eye(6), conditional)])
+    return physics.step_energy_tables(b, b_prev, finger), rb.adjoint(physics.com_frame), product
+
+
+@pytest.mark.parametrize("with_product", [False, True], ids=["physics", "physics_poe"])
+def test_compiled_physics_generations_are_the_python_loop(with_product):
+    # step_objective's compiled loop (_physics_generations: E/kT, and the product for physics_poe)
+    # must give the population and fitness of differential_evolution's own loop, to the bit.
+    tables, com_to_body, product = _flap_step(np.random.default_rng(5))
     objective, compiled = step_objective(tables, 0.01, com_to_body, product if with_product else None)
     assert compiled is not None
     energy = step_energies(np.zeros((1, 6)), tables) / 0.01
@@ -126,16 +130,8 @@ def test_compiled_physics_generations_are_the_python_loop(with_product):
 def test_the_compiled_step_minimisation_is_the_python_one(with_product):
     # A step's minimisation (two DEs, compass search, the identity check) as one compiled kernel
     # must end where the Python loop ends from the same generator, to the bit.
-    rng = np.random.default_rng(9)
-    physics = SimplifiedPhysics(ObjectShape.standard_polyflap(), num_particles=200, seed=1)
-    b = rb.make_transform(rb.so3_exp([0.05, -0.02, 0.8]), [0.1, 0.3, 0.001])
-    b_prev = b @ rb.se3_exp([0.001, 0.0, 0.0, 0.0, 0.0, 0.01])
-    finger = rb.make_transform(np.eye(3), b[:3, 3] + [0.0, -0.04, 0.03])
-    tables = physics.step_energy_tables(b, b_prev, finger)
-    com_to_body = rb.adjoint(physics.com_frame)
-    weights = rng.random(30)
-    conditional = WeightedSamples(rng.normal(size=(30, 6)) * 0.003, weights / weights.sum(), np.full(6, 0.004))
-    product = ProductDensity([ExpertTerm(np.eye(6), conditional)]) if with_product else None
+    tables, com_to_body, product = _flap_step(np.random.default_rng(9))
+    product = product if with_product else None
     objective, compiled = step_objective(tables, 0.01, com_to_body, product)
     bound = np.array([0.01] * 3 + [0.25] * 3)
     seeds = np.stack([np.zeros(6), np.full(6, 0.001), [0.004, 0.0, 0.0, 0.0, 0.0, 0.0]])
