@@ -20,7 +20,7 @@ from poe_predictor.experts import (
     body_twists_of,
 )
 from poe_predictor.kde import ConditionalKDE, WeightedSamples, kde_log_density, rule_of_thumb_bandwidths
-from poe_predictor.product_of_experts import PoEPredictor, ProductDensity
+from poe_predictor.product_of_experts import PoEPredictor, ProductDensity, _moved_by_twist, moved_pose
 from poe_predictor.reductions import exp_shifted_in_place
 from poe_predictor.synthetic_pushes import generate_pushes
 from pushcell_common import rigid_body as rb
@@ -490,6 +490,22 @@ def test_one_query_serves_the_neighbours_the_correction_and_all_frames():
             np.testing.assert_array_equal(one.weights, many.weights)
             np.testing.assert_array_equal(one.bandwidths, many.bandwidths)
     assert plain.condition_many(np.zeros((0, 3))) == []
+
+
+def test_a_rollout_step_moves_the_pose_by_the_twist_and_keeps_a_rotation():
+    rng = np.random.default_rng(3)
+    pose = rb.make_transform(rb.so3_exp(rng.normal(size=3)), rng.normal(size=3))
+    pose[:3, :3] *= 1.0 + 1e-6  # drift a long rollout's products could leave
+    for twist in (rng.normal(size=6) * 0.02, np.zeros(6), np.array([0.01, 0.0, 0.0, 0.0, 0.0, 1e-9])):
+        moved = _moved_by_twist(pose, twist)
+        np.testing.assert_allclose(moved, pose @ rb.se3_exp(twist), atol=2e-6)
+        np.testing.assert_allclose(moved[:3, :3] @ moved[:3, :3].T, np.eye(3), atol=1e-14)
+        assert np.linalg.det(moved[:3, :3]) == pytest.approx(1.0, abs=1e-14)
+        np.testing.assert_allclose(moved[:3, 3], (pose @ rb.se3_exp(twist))[:3, 3], atol=1e-15)
+    exact = rb.make_transform(rb.so3_exp([0.3, -0.2, 0.1]), [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(
+        moved_pose(exact, rb.se3_exp(np.full(6, 0.05))), exact @ rb.se3_exp(np.full(6, 0.05)), atol=1e-14
+    )
 
 
 def test_differential_evolution_minimises_and_is_seeded():
