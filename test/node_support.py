@@ -5,13 +5,14 @@ rosbag-driven replay tests, the committed bags and pose streams from them."""
 from __future__ import annotations
 
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
+from pushcell_common.cli import pushcell_command
+
 DATA = Path(__file__).parent / "data" / "replay"
-PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]
+PUSHCELL = pushcell_command()
 
 
 def replay(bag: Path, env: dict, topics: list[str], rate: float = 1.0, timeout: float = 120.0) -> None:

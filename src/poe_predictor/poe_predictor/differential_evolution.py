@@ -113,17 +113,19 @@ def _partners_and_masks(keys: Array, starts: Array, runs: Array, crossover: floa
     for g in range(generations):
         for p in range(size):
             row = keys[g, p]
-            first = second = -1
-            for slot in range(3):
-                best = -1
-                for i in range(others):
-                    if i != first and i != second and (best < 0 or row[i] < row[best]):
-                        best = i
-                partners[g, p, slot] = (p + best + 1) % size
-                if slot == 0:
-                    first = best
-                else:
-                    second = best
+            # The three smallest keys in one pass, kept in ascending order (a tie keeps the earlier).
+            first, second, third = 0, -1, -1
+            for i in range(1, others):
+                key = row[i]
+                if key < row[first]:
+                    first, second, third = i, first, second
+                elif second < 0 or key < row[second]:
+                    second, third = i, second
+                elif third < 0 or key < row[third]:
+                    third = i
+            partners[g, p, 0] = (p + first + 1) % size
+            partners[g, p, 1] = (p + second + 1) % size
+            partners[g, p, 2] = (p + third + 1) % size
             length = 1
             for j in range(n - 1):
                 if runs[g, p, j] < crossover:

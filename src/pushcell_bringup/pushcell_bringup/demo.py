@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from pushcell_common.cli import VersionQueryError, query_version
+from pushcell_common.cli import VersionQueryError, pushcell_command, query_version
 from pushcell_common.launcher import Launcher, LaunchError, load_launch_file, package_prefix
 from pushcell_common.metrics import trajectory_errors
 from pushcell_common.msg_conversions import matrix_to_pose_msg, pose_msg_to_vector, stamp_to_ns, vector_to_pose_msg
@@ -39,7 +39,7 @@ from pushcell_common.ros_env import claim_domain_id, ensure_localhost_discovery
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import find_trial_bags
 
-PUSHCELL = [sys.executable, "-m", "pushcell_common.cli"]  # the CLI of this interpreter, PATH or not
+PUSHCELL = pushcell_command()  # the CLI of this interpreter, PATH or not
 ROOT = Path(__file__).resolve().parents[3]
 LAUNCH_FILE = ROOT / "ros2_ws" / "launch" / "cell.yaml"
 TRAIN_SCENARIO = "front_orthogonal"
