@@ -57,12 +57,8 @@ def differential_evolution(
     upper = np.asarray(upper, float)
     n = len(lower)
     size = max(int(population_size), 4)
-    if initial_population is not None and len(initial_population):
-        pop = np.clip(np.asarray(initial_population, float)[:size], lower, upper)
-    else:
-        pop = np.zeros((0, n))
-    if len(pop) < size:
-        pop = np.vstack([pop, rng.uniform(lower, upper, (size - len(pop), n))])
+    given = np.zeros((0, n)) if initial_population is None else np.asarray(initial_population, float)[:size]
+    pop = start_population(given.reshape(-1, n), rng.random((size - len(given), n)), lower, upper)
     if initial_fitness is not None and len(initial_fitness) == len(pop):
         fit = np.array(initial_fitness, float)  # copies: updated in place below
         evaluations = 0  # the given fitness was not evaluated here
@@ -82,6 +78,21 @@ def differential_evolution(
     evaluations += g * p
     best = int(np.argmin(fit))
     return DEResult(pop[best].copy(), float(fit[best]), pop, fit, evaluations)
+
+
+@njit(cache=True)
+def start_population(initial: Array, uniforms: Array, lower: Array, upper: Array) -> Array:
+    """The first generation (Appendix C.1): the initial members clipped to the bounds, then one
+    member lower + (upper - lower) * u per row of uniforms u in [0, 1) (numpy's uniform draw)."""
+    count, n = len(initial), len(lower)
+    pop = np.empty((count + len(uniforms), n))
+    for i in range(count):
+        for j in range(n):
+            pop[i, j] = min(max(initial[i, j], lower[j]), upper[j])
+    for i in range(len(uniforms)):
+        for j in range(n):
+            pop[count + i, j] = lower[j] + (upper[j] - lower[j]) * uniforms[i, j]
+    return pop
 
 
 def generation_draws(

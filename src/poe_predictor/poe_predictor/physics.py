@@ -69,6 +69,7 @@ from poe_predictor.differential_evolution import (
     differential_evolution,
     generation_draws,
     keep_better,
+    start_population,
 )
 from poe_predictor.metrics import sample_volume
 from poe_predictor.prediction import Prediction, PredictionInputError, check_shape_kind, validate_push_request
@@ -539,13 +540,7 @@ def _minimise_step(
     is better), and the identity if that is no worse. fill and refine_fill are uniforms in [0, 1)."""
     n = len(bound)
     lower, upper = -bound, bound
-    pop = np.empty((len(seeds) + len(fill), n))
-    for i in range(len(seeds)):
-        for j in range(n):
-            pop[i, j] = min(max(seeds[i, j], lower[j]), upper[j])
-    for i in range(len(fill)):
-        for j in range(n):
-            pop[len(seeds) + i, j] = lower[j] + (upper[j] - lower[j]) * fill[i, j]
+    pop = start_population(seeds, fill, lower, upper)
     fit = _step_costs(pop, energy_tables, temperature, com_to_body, with_product, product_tables)
     _physics_generations(
         pop, fit, partners, masks, factor, lower, upper, energy_tables, temperature, com_to_body,
@@ -556,15 +551,7 @@ def _minimise_step(
         width = bound * refine_width
         low = np.maximum(pop[best] - width, lower)
         high = np.minimum(pop[best] + width, upper)
-        order = np.argsort(fit)[:kept]
-        refined = np.empty((kept + len(refine_fill), n))
-        for i in range(kept):
-            for j in range(n):
-                refined[i, j] = min(max(pop[order[i], j], low[j]), high[j])
-        for i in range(len(refine_fill)):
-            for j in range(n):
-                refined[kept + i, j] = low[j] + (high[j] - low[j]) * refine_fill[i, j]
-        pop = refined
+        pop = start_population(pop[np.argsort(fit)[:kept]], refine_fill, low, high)
         fit = _step_costs(pop, energy_tables, temperature, com_to_body, with_product, product_tables)
         _physics_generations(
             pop, fit, refine_partners, refine_masks, factor, low, high, energy_tables, temperature,

@@ -27,6 +27,7 @@ from poe_predictor.differential_evolution import (
     differential_evolution,
     generation_draws,
     keep_better,
+    start_population,
 )
 from poe_predictor.experts import (
     GLOBAL_CORRECTION_MOTIONS,
@@ -690,12 +691,11 @@ class PoEPredictor:
         the same selection, refinement and choice of the best (the values to rounding: the
         compiled mean shift sums in another order than numpy's matrix products)."""
         lower, upper = self.lower_, self.upper_
-        pop = np.clip(init[:pop_size], lower, upper)
-        if len(pop) < pop_size:
-            pop = np.vstack([pop, rng.uniform(lower, upper, (pop_size - len(pop), len(lower)))])
+        given = np.ascontiguousarray(init[:pop_size])
+        pop = start_population(given, rng.random((pop_size - len(given), len(lower))), lower, upper)
         partners, masks = generation_draws(rng, int(self.generations), len(pop), len(lower), self.de_crossover)
         xi, value = _maximise_refined(
-            np.ascontiguousarray(pop),
+            pop,
             partners,
             masks,
             float(self.de_factor),
