@@ -16,7 +16,6 @@ import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -27,7 +26,7 @@ from katana_driver.limits import JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, VE
 from katana_driver.link import KatanaLink
 from katana_driver.safety import JointLimits, TrajectoryRejectedError
 from push_interfaces.action import ExecuteTrajectory
-from pushcell_common.ros_env import ensure_localhost_discovery
+from pushcell_common.ros_env import ensure_localhost_discovery, spin_node
 
 
 def trajectory_to_arrays(msg: JointTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -202,25 +201,15 @@ class KatanaDriverNode(Node):
             goal_handle.abort()
         return result
 
-    def shutdown(self) -> None:
-        self.link.close()
+    def destroy_node(self) -> None:
+        self.link.close()  # the serial link's reader thread and port go with the node
+        super().destroy_node()
 
 
 def main(argv: list[str] | None = None) -> int:
     ensure_localhost_discovery()
     rclpy.init(args=sys.argv if argv is None else argv)
-    node = KatanaDriverNode()
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(KatanaDriverNode, threads=4)
 
 
 if __name__ == "__main__":

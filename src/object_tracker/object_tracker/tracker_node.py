@@ -28,7 +28,6 @@ import sys
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
@@ -41,7 +40,7 @@ from push_interfaces.msg import ObjectShape as ObjectShapeMsg
 from push_interfaces.srv import InitTracker
 from pushcell_common.msg_conversions import matrix_to_pose_msg, pose_msg_to_vector, stamp_to_ns
 from pushcell_common.rigid_body import is_unit_quaternion, make_transform, pose_vector_to_matrix
-from pushcell_common.ros_env import ensure_localhost_discovery
+from pushcell_common.ros_env import ensure_localhost_discovery, spin_node
 from pushcell_common.shapes import ObjectShape, ShapeError
 
 
@@ -221,20 +220,7 @@ class TrackerNode(Node):
 def main(argv: list[str] | None = None) -> int:
     ensure_localhost_discovery()
     rclpy.init(args=argv if argv is not None else sys.argv)
-    try:
-        node = TrackerNode()
-    except ValueError as exc:
-        print(f"tracker_node: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(TrackerNode, start_errors=(ValueError,), program="tracker_node")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from poe_predictor.model_io import ModelFormatError, load_model
 from poe_predictor.prediction import Prediction, PredictionInputError
 from pushcell_common import rigid_body as rb
 from pushcell_common.msg_conversions import pose_msg_to_vector, stamp_to_ns, vector_to_pose_msg
-from pushcell_common.ros_env import ensure_localhost_discovery
+from pushcell_common.ros_env import ensure_localhost_discovery, spin_node
 from pushcell_common.shapes import ObjectShape, ShapeError
 from pushcell_common.trial_bag import Trial
 
@@ -173,7 +173,6 @@ def main(args: list[str] | None = None) -> None:
     import rclpy
     from geometry_msgs.msg import Point, PoseArray, PoseStamped, Vector3
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile
     from std_msgs.msg import ColorRGBA
@@ -324,17 +323,7 @@ def main(args: list[str] | None = None) -> None:
             self.get_logger().info(f"learned online from an observed push of {len(stamps)} steps")
 
     rclpy.init(args=args)
-    node = PredictorNode()
-    executor = MultiThreadedExecutor(num_threads=2)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    spin_node(PredictorNode, threads=2)
 
 
 if __name__ == "__main__":

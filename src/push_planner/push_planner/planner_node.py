@@ -21,7 +21,7 @@ from push_planner.planner import PathPlanner, PlannerConfig, PlanningError
 from push_planner.push import PushConfig, PushPlanner
 from push_planner.trajectory import JointTrajectoryArrays
 from pushcell_common.rigid_body import make_transform, matrix_to_quat, quat_to_matrix
-from pushcell_common.ros_env import ensure_localhost_discovery
+from pushcell_common.ros_env import ensure_localhost_discovery, spin_node
 
 PARAMETERS: dict[str, object] = {
     "joint_names": list(katana_chain().joint_names),
@@ -155,7 +155,6 @@ def main(args: list[str] | None = None) -> None:
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.action import ActionClient
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
@@ -402,17 +401,7 @@ def main(args: list[str] | None = None) -> None:
             return response
 
     rclpy.init(args=args)
-    node = PlannerNode()
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    spin_node(PlannerNode, threads=4)
 
 
 if __name__ == "__main__":
