@@ -309,7 +309,8 @@ def simulate_push(
     world.spawn_object(shape, object_pose)
     world.set_finger_pose(plan.pose_at(0.0), teleport=True)
     quat = [float(v) for v in matrix_to_quat(plan.finger_rotation)]
-    start, delta = plan.start, plan.end - plan.start
+    # Python floats: the same IEEE operations as numpy's on 3-vectors, without its per-call cost.
+    start, delta = [float(v) for v in plan.start], [float(v) for v in plan.end - plan.start]
     span = plan.move_end - plan.move_start
     obj_pos, obj_quat, finger_pos, finger_quat = [], [], [], []
     images: list[np.ndarray] | None = None if camera is None else []
@@ -329,7 +330,7 @@ def simulate_push(
         for _ in range(steps_per_sample):
             step += 1
             u = min(max((step * dt - plan.move_start) / span, 0.0), 1.0)
-            world.set_finger_target([float(v) for v in start + u * delta], quat)
+            world.set_finger_target([x + u * d for x, d in zip(start, delta)], quat)
             world.step()
     obj = world.body_poses_from_base(np.array(obj_pos), np.array(obj_quat))
     finger = matrix_to_pose_vector(pose_to_matrix(np.array(finger_pos), np.array(finger_quat)))

@@ -20,6 +20,7 @@ and a rebuild in the same order).
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,6 +77,22 @@ def add_table(client: BulletClient) -> int:
     return client.createMultiBody(0.0, col, vis, basePosition=TABLE_CENTER)
 
 
+class BoundBulletClient(BulletClient):
+    """A BulletClient that binds each pybullet function to its client once.
+
+    BulletClient.__getattr__ asks inspect and builds a new functools.partial at every call; a
+    batch push makes three calls per physics step (2400 steps a trial), and that was about a
+    sixth of its time. The bound functions are the same partials, so the simulation is the same
+    to the bit. disconnect is not kept: BulletClient marks the client closed when it is looked up.
+    """
+
+    def __getattr__(self, name: str):
+        attribute = super().__getattr__(name)
+        if name != "disconnect" and isinstance(attribute, functools.partial):
+            self.__dict__[name] = attribute
+        return attribute
+
+
 @dataclass
 class SpawnedObject:
     shape: ObjectShape
@@ -99,7 +116,7 @@ class CellWorld:
         self.home_joint_positions = np.asarray(
             HOME_JOINT_POSITIONS if initial_joint_positions is None else initial_joint_positions, float
         )
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        self.client = BoundBulletClient(connection_mode=pybullet.DIRECT)
         self.object: SpawnedObject | None = None
         self._build()
 
