@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from object_tracker.edges import fit_pose, project_samples
-from object_tracker.model import Camera, EdgeModel, body_symmetries
+from object_tracker.model import Camera, EdgeModel, body_symmetries, pose_errors
 from pushcell_common.rigid_body import make_transform, se3_exp, transform_inverse
 from pushcell_common.shapes import ObjectShape
 
@@ -63,6 +63,22 @@ def test_occluded_samples_are_hidden():
     visible = model.visible(transform_inverse(world_from_cam))
     far_edge = (np.abs(model.points[:, 1] - 0.1) < 1e-9) & (np.abs(model.points[:, 2]) < 1e-9)
     assert far_edge.any() and not np.any(far_edge[visible])
+
+
+def test_pose_errors_of_a_stack_are_those_of_each_pose():
+    flap = ObjectShape.standard_polyflap()
+    symmetries = body_symmetries(flap)
+    rng = np.random.default_rng(3)
+    truth = se3_exp(rng.normal(size=(20, 6)) * 0.3)
+    estimate = truth @ se3_exp(rng.normal(size=(20, 6)) * 0.02)
+    estimate[5] = truth[5] @ symmetries[1]  # the look-alike pose: no error once symmetries count
+    positions, rotations = pose_errors(estimate, truth, symmetries)
+    assert positions.shape == rotations.shape == (20,)
+    for k in range(20):
+        single = pose_errors(estimate[k], truth[k], symmetries)
+        assert isinstance(single[0], float) and single == (positions[k], rotations[k])
+    assert positions[5] < 1e-9 and rotations[5] < 1e-6
+    assert pose_errors(estimate[5], truth[5], [np.eye(4)])[1] == pytest.approx(180.0)
 
 
 def test_fit_pose_recovers_a_perturbation_with_outliers():

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from pushcell_common.rigid_body import Array, rotation_angle
 from pushcell_common.shapes import ObjectShape
@@ -128,8 +129,12 @@ class EdgeModel:
         keep = self._real_edges()
         for name in ("points", "directions", "face_normals", "rim_face", "plate_index"):
             setattr(self, name, getattr(self, name)[keep])
-        # Plates as (centre, rotation, half extents) for the ray test.
-        self._plates = [(p.center, p.rotation, p.half_extents) for p in shape.plates]
+        # The plates' centres, rotations and half extents, for the ray test.
+        self._plate_tables = (
+            np.array([p.center for p in shape.plates], float).reshape(-1, 3),
+            np.array([p.rotation for p in shape.plates], float).reshape(-1, 3, 3),
+            np.array([p.half_extents for p in shape.plates], float).reshape(-1, 3),
+        )
 
     def _inside_other(self, points: Array, margin: float = 1e-6) -> Array:
         """(N,) True where a point is inside a plate other than its own."""
@@ -153,40 +158,74 @@ class EdgeModel:
         return keep
 
     def visible(self, camera_from_body: Array) -> Array:
-        """Indices of the samples that show as image edges from this pose."""
+        """Indices of the samples that show as image edges from this pose (one compiled pass,
+        _visible_samples: numpy's per-call cost on a few hundred samples was a seventh of a
+        tracked frame)."""
         r, t = camera_from_body[:3, :3], camera_from_body[:3, 3]
         eye = -r.T @ t  # camera centre in the body frame
-        to_eye = eye - self.points
-        facing = np.einsum("nkj,nj->nk", self.face_normals, to_eye) > 0.0
-        silhouette = facing[:, 0] ^ facing[:, 1]
-        crease = facing[:, 0] & facing[:, 1] & ~self.rim_face.any(axis=1)
-        show = silhouette | crease
-        if len(self._plates) > 1:
-            show &= ~self._occluded(eye, show)
-        return np.flatnonzero(show)
+        return np.flatnonzero(
+            _visible_samples(eye, self.points, self.face_normals, self.rim_face, self.plate_index, *self._plate_tables)
+        )
 
-    def _occluded(self, eye: Array, candidates: Array) -> Array:
-        """Samples whose line of sight passes through another plate (slab test, 1 mm margin)."""
-        out = np.zeros(len(self.points), bool)
-        idx = np.flatnonzero(candidates)
-        pts = self.points[idx]
-        for index, (c, rot, h) in enumerate(self._plates):
-            sel = self.plate_index[idx] != index
-            if not sel.any():
-                continue
-            o = (eye - c) @ rot
-            q = (pts[sel] - c) @ rot
-            d = q - o
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
-                t1 = (-h - o) * inv
-                t2 = (h - o) * inv
-            t_near = np.minimum(t1, t2).max(axis=1)
-            t_far = np.maximum(t1, t2).min(axis=1)
-            dist = np.linalg.norm(d, axis=1)
-            hit = (t_near < t_far) & (t_near > 0.0) & ((1.0 - t_near) * dist > 1e-3)
-            out[idx[sel]] |= hit
-        return out
+
+@njit(cache=True)
+def _visible_samples(
+    eye: Array,
+    points: Array,
+    face_normals: Array,
+    rim_face: Array,
+    plate_index: Array,
+    centres: Array,
+    rotations: Array,
+    half_extents: Array,
+) -> Array:
+    """EdgeModel.visible's mask: a sample shows when one adjacent face looks at the eye and the
+    other not (silhouette), or both do and neither is a rim face (crease), and, with several
+    plates, its line of sight to the eye passes through no other plate (slab test, 1 mm margin)."""
+    n, plates = len(points), len(centres)
+    show = np.zeros(n, np.bool_)
+    to_eye = np.empty(3)
+    local_eye = np.empty((plates, 3))
+    for k in range(plates):
+        for j in range(3):
+            local_eye[k, j] = (
+                (eye[0] - centres[k, 0]) * rotations[k, 0, j]
+                + (eye[1] - centres[k, 1]) * rotations[k, 1, j]
+                + (eye[2] - centres[k, 2]) * rotations[k, 2, j]
+            )
+    for i in range(n):
+        for j in range(3):
+            to_eye[j] = eye[j] - points[i, j]
+        f0 = face_normals[i, 0, 0] * to_eye[0] + face_normals[i, 0, 1] * to_eye[1] + face_normals[i, 0, 2] * to_eye[2]
+        f1 = face_normals[i, 1, 0] * to_eye[0] + face_normals[i, 1, 1] * to_eye[1] + face_normals[i, 1, 2] * to_eye[2]
+        facing0, facing1 = f0 > 0.0, f1 > 0.0
+        if not ((facing0 != facing1) or (facing0 and facing1 and not (rim_face[i, 0] or rim_face[i, 1]))):
+            continue
+        hidden = False
+        if plates > 1:
+            for k in range(plates):
+                if plate_index[i] == k:
+                    continue
+                t_near, t_far, dist2 = -np.inf, np.inf, 0.0
+                for j in range(3):
+                    q = (
+                        (points[i, 0] - centres[k, 0]) * rotations[k, 0, j]
+                        + (points[i, 1] - centres[k, 1]) * rotations[k, 1, j]
+                        + (points[i, 2] - centres[k, 2]) * rotations[k, 2, j]
+                    )
+                    o = local_eye[k, j]
+                    d = q - o
+                    dist2 += d * d
+                    inv = 1.0 / (1e-12 if abs(d) < 1e-12 else d)
+                    t1 = (-half_extents[k, j] - o) * inv
+                    t2 = (half_extents[k, j] - o) * inv
+                    t_near = max(t_near, min(t1, t2))
+                    t_far = min(t_far, max(t1, t2))
+                if t_near < t_far and t_near > 0.0 and (1.0 - t_near) * np.sqrt(dist2) > 1e-3:
+                    hidden = True
+                    break
+        show[i] = not hidden
+    return show
 
 
 def body_symmetries(shape: ObjectShape, tolerance: float | None = None) -> list[Array]:
@@ -227,14 +266,21 @@ def body_symmetries(shape: ObjectShape, tolerance: float | None = None) -> list[
     return out
 
 
-def pose_errors(estimate: Array, truth: Array, symmetries: list[Array]) -> tuple[float, float]:
-    """(position error mm, rotation error deg) of an estimated world pose, minimised over the
-    body symmetries (by rotation, then position); pass [np.eye(4)] for the plain errors."""
-    best = None
+def pose_errors(estimate: Array, truth: Array, symmetries: list[Array]) -> tuple[Any, Any]:
+    """(position error mm, rotation error deg) of estimated world poses (..., 4, 4) against the
+    true ones, minimised over the body symmetries (by rotation, then position); pass [np.eye(4)]
+    for the plain errors. Floats for one pose, arrays (...) for a stack of them."""
+    estimate, truth = np.asarray(estimate, float), np.asarray(truth, float)
+    best_pos = best_rot = None
     for s in symmetries:
         t = truth @ s
-        rot = float(np.degrees(rotation_angle(estimate[:3, :3].T @ t[:3, :3])))
-        pos = 1000.0 * float(np.linalg.norm(estimate[:3, 3] - t[:3, 3]))
-        if best is None or (rot, pos) < best[::-1]:
-            best = (pos, rot)
-    return best
+        rot = np.degrees(rotation_angle(np.swapaxes(estimate[..., :3, :3], -1, -2) @ t[..., :3, :3]))
+        pos = 1000.0 * np.linalg.norm(estimate[..., :3, 3] - t[..., :3, 3], axis=-1)
+        if best_pos is None:
+            best_pos, best_rot = pos, rot
+        else:
+            better = (rot < best_rot) | ((rot == best_rot) & (pos < best_pos))
+            best_pos, best_rot = np.where(better, pos, best_pos), np.where(better, rot, best_rot)
+    if estimate.ndim == 2:
+        return float(best_pos), float(best_rot)
+    return best_pos, best_rot

@@ -267,14 +267,9 @@ def poses_at(stamps_ns: Array, source_stamps_ns: Array, source_poses: Array) -> 
 def tracking_errors(tracked: Array, truth: Array, symmetries: list[Array]) -> dict[str, float]:
     """Mean and max position (mm) and rotation (deg) errors of tracked vs true pose vectors,
     minimised over the body symmetries, and the rotation error without them."""
-    pos, rot, rot_plain = [], [], []
-    identity = [np.eye(4)]
-    for a, b in zip(tracked, truth):
-        ta, tb = pose_vector_to_matrix(a), pose_vector_to_matrix(b)
-        p, r = pose_errors(ta, tb, symmetries)
-        pos.append(p)
-        rot.append(r)
-        rot_plain.append(pose_errors(ta, tb, identity)[1])
+    tracked, truth = pose_vector_to_matrix(np.asarray(tracked, float)), pose_vector_to_matrix(np.asarray(truth, float))
+    pos, rot = pose_errors(tracked, truth, symmetries)
+    rot_plain = pose_errors(tracked, truth, [np.eye(4)])[1]
     return {
         "pos_err_mm_mean": float(np.mean(pos)),
         "pos_err_mm_max": float(np.max(pos)),
