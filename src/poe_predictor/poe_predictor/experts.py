@@ -76,6 +76,11 @@ class ExpertTerm:
     conditional: WeightedSamples
 
 
+def terms_of(maps: Array, conditionals: list[WeightedSamples]) -> list[ExpertTerm]:
+    """An expert's factors from its frames' motion maps (F, 6, 6) and their conditionals."""
+    return [ExpertTerm(maps[f], c) for f, c in enumerate(conditionals)]
+
+
 def as_twists(candidates: Array) -> Array:
     c = np.asarray(candidates, float)
     if c.shape[-2:] == (4, 4):
@@ -113,11 +118,16 @@ class Expert:
 
     # Prediction.
 
-    def prepare(self, context: StepContext) -> list[ExpertTerm]:
-        """The expert's factors for one step: neighbours found once (Eqs. 5.21-5.23)."""
+    def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
+        """(Y (F, K), motion maps (F, 6, 6)) of one step's F frames: what prepare conditions on."""
         b = context.object_pose[None]
         y, maps = self.features(context.shape, b, context.finger_pose[None], context.next_finger_pose[None])
-        return [ExpertTerm(maps[0, f], c) for f, c in enumerate(self.kde.condition_many(y[0]))]
+        return y[0], maps[0]
+
+    def prepare(self, context: StepContext) -> list[ExpertTerm]:
+        """The expert's factors for one step: neighbours found once (Eqs. 5.21-5.23)."""
+        y, maps = self.step_inputs(context)
+        return terms_of(maps, self.kde.condition_many(y))
 
     def log_density(self, candidates: Array, context: StepContext) -> Array:
         """Sum of log conditional densities of candidate object body motions ((N,4,4) or (N,6))."""
@@ -254,9 +264,9 @@ class LocalExpert(Expert):
         self._unmodelled = [i for i in range(6) if i not in LOCAL_MOTIONS[value]]
         self._unmodelled_mask = np.isin(np.arange(6), self._unmodelled)  # for _local_step_features
 
-    def prepare(self, context: StepContext) -> list[ExpertTerm]:
-        """One step's factor, its features from the compiled single-step kernel (the same values as
-        features() to rounding; features() where the finger's centre lies on the surface)."""
+    def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
+        """One step's inputs from the compiled single-step kernel (the same values as features() to
+        rounding; features() where the finger's centre lies on the surface)."""
         centers, rotations, halves = _plate_tables(context.shape)
         y, motion_map, ok = _local_step_features(
             np.ascontiguousarray(context.object_pose, dtype=float),
@@ -270,8 +280,8 @@ class LocalExpert(Expert):
             self._unmodelled_mask,
         )
         if not ok:
-            return super().prepare(context)
-        return [ExpertTerm(motion_map, self.kde.condition(y))]
+            return super().step_inputs(context)
+        return y[None], motion_map[None]
 
     def features(self, shape, b, a, a1):
         lf = rep.local_frames(shape, a, a1, b)

@@ -71,9 +71,17 @@ from poe_predictor.differential_evolution import (
     keep_better,
     start_population,
 )
+from poe_predictor.experts import StepContext
+from poe_predictor.lockstep import Rollout, run_alone, run_in_lockstep
 from poe_predictor.metrics import sample_volume
-from poe_predictor.prediction import Prediction, PredictionInputError, check_shape_kind, validate_push_request
-from poe_predictor.product_of_experts import moved_pose, negative_log_product_density
+from poe_predictor.prediction import (
+    Prediction,
+    PredictionInputError,
+    PushInput,
+    check_shape_kind,
+    validate_push_request,
+)
+from poe_predictor.product_of_experts import conditioned_product, moved_pose, negative_log_product_density
 from poe_predictor.reductions import sum8
 from pushcell_common import rigid_body as rb
 from pushcell_common.rigid_body_compiled import se3_exp_into
@@ -666,8 +674,11 @@ class _PhysicsRollout:
     def _check_shape(self, shape: ObjectShape, allow_other_kind: bool) -> None:
         return None
 
-    def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
-        return None
+    def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array, touched: bool) -> Rollout:
+        """A generator (lockstep module) returning (the experts' product for the step: None
+        without experts, False before the finger touches the object; whether it has touched)."""
+        yield from ()
+        return None, touched
 
     def _rest_is_apart(self) -> bool:
         """True when an at-rest step (finger farther than REST_MARGIN) cannot be a touch (Sec. 5.2.1),
@@ -814,6 +825,35 @@ class _PhysicsRollout:
         each step's unnormalised log density: -E/kT (Eq. 6.7 with log Z dropped), plus the
         experts' log densities for physics_poe. After the call, last_energies_ (T,) holds the
         energies and optimised_steps_ the number of steps the DE ran."""
+        prediction, energies, optimised = run_alone(
+            self._rollout(shape, initial_object_pose, finger_stamps_ns, finger_poses, allow_other_kind)
+        )
+        self.last_energies_, self.optimised_steps_ = energies, optimised
+        if num_modes > 0:
+            prediction.modes = [(1.0, prediction.object_poses.copy())]
+        return prediction
+
+    def predict_many(self, pushes: list[PushInput], *, allow_other_kind: bool = False) -> list[Prediction]:
+        """predict() of each push (shape, initial object pose, finger stamps, finger poses), without
+        modes, the rollouts run side by side (lockstep module: the experts' neighbour searches
+        batched); each prediction is the one predict() gives. last_energies_ and
+        optimised_steps_ are then those of the last push."""
+        rollouts = [self._rollout(*push, allow_other_kind) for push in pushes]
+        outcomes = run_in_lockstep(rollouts)
+        if outcomes:
+            _, self.last_energies_, self.optimised_steps_ = outcomes[-1]
+        return [prediction for prediction, _, _ in outcomes]
+
+    def _rollout(
+        self,
+        shape: ObjectShape,
+        initial_object_pose: Array,
+        finger_stamps_ns: Array,
+        finger_poses: Array,
+        allow_other_kind: bool,
+    ) -> Rollout:
+        """predict's open loop as a generator of the steps' conditioning requests (lockstep
+        module), returning (prediction without modes, energies (T,), steps optimised)."""
         self._check_params()
         pose0, _, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
         self._check_shape(shape, allow_other_kind)
@@ -823,24 +863,26 @@ class _PhysicsRollout:
         b = np.empty_like(a)
         b[0] = rb.pose_vector_to_matrix(pose0)
         log_densities = np.zeros(len(a))
-        self.last_energies_ = np.zeros(len(a))
-        self.optimised_steps_ = 0
+        energies = np.zeros(len(a))
+        optimised = 0
+        touched = False
         for t in range(len(a) - 1):
             b_prev = b[t - 1] if t > 0 else b[t]
             at_rest = self._at_rest_step(physics, b[t], b_prev, a[t], a[t + 1])
             # A skipped step needs no product, unless it is where the finger may start touching.
-            product = None if at_rest and self._rest_is_apart() else self._step_product(shape, b[t], a[t], a[t + 1])
+            product = None
+            if not (at_rest and self._rest_is_apart()):
+                product, touched = yield from self._step_product(shape, b[t], a[t], a[t + 1], touched)
             if product is False or at_rest:
                 b[t + 1] = b[t]  # q = identity, E = 0
                 continue
             step = self._solve_step(physics, b[t], b_prev, a[t], a[t + 1], rng, product)
             b[t + 1] = moved_pose(np.ascontiguousarray(b[t]), np.ascontiguousarray(step.body_motion))
             log_densities[t + 1] = -step.energy / self.temperature + step.expert_log_density
-            self.last_energies_[t + 1] = step.energy
-            self.optimised_steps_ += 1
-        poses = rb.matrix_to_pose_vector(b)
-        modes = [(1.0, poses.copy())] if num_modes > 0 else []
-        return Prediction(object_poses=poses, log_densities=log_densities, modes=modes)
+            energies[t + 1] = step.energy
+            optimised += 1
+        prediction = Prediction(object_poses=rb.matrix_to_pose_vector(b), log_densities=log_densities)
+        return prediction, energies, optimised
 
 
 class PhysicsPredictor(_PhysicsRollout):
@@ -996,25 +1038,16 @@ class PhysicsPoEPredictor(_PhysicsRollout):
         self._check_fitted()
         check_shape_kind(self.shape_kind_, shape, allow_other_kind)
 
-    def predict(self, *args: Any, **kwargs: Any) -> Prediction:
-        self._in_contact = False
-        return super().predict(*args, **kwargs)
-
     def _rest_is_apart(self) -> bool:
         return self.touch_tolerance < REST_MARGIN
 
-    def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array) -> Any:
-        """The experts' product for the step (neighbours found once), or False in the approach phase."""
-        from poe_predictor.experts import StepContext
-        from poe_predictor.product_of_experts import ProductDensity
-
-        if not self._in_contact:
-            self._in_contact = bool(rep.touching_next(shape, a1, b, self.touch_tolerance))
-        if not self._in_contact:
-            return False
-        context = StepContext(shape, b, a, a1)
-        terms = [term for expert in self.experts_ for term in expert.prepare(context)]
-        return ProductDensity(terms) if terms else None
+    def _step_product(self, shape: ObjectShape, b: Array, a: Array, a1: Array, touched: bool) -> Rollout:
+        """The experts' product for the step (neighbours found once), False in the approach phase."""
+        touched = touched or bool(rep.touching_next(shape, a1, b, self.touch_tolerance))
+        if not touched:
+            return False, touched
+        product = yield from conditioned_product(self.experts_, StepContext(shape, b, a, a1))
+        return product, touched
 
     def get_state(self) -> tuple[dict[str, Array], dict[str, Any]]:
         """The PoE model's state (its expert samples and bandwidths, saved and restored by

@@ -20,6 +20,11 @@ class Prediction:
     modes: list[tuple[float, np.ndarray]] = field(default_factory=list)  # (weight, (T,7)) alternatives
 
 
+# One push to predict: (shape, initial object pose (7,), finger stamps (T,) ns, finger poses (T, 7)),
+# the arguments of predict(); predict_many takes a list of them.
+PushInput = tuple[ObjectShape, np.ndarray, np.ndarray, np.ndarray]
+
+
 class PushPredictor(Protocol):
     method: str
 

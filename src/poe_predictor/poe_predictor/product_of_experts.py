@@ -38,9 +38,11 @@ from poe_predictor.experts import (
     StepContext,
     body_twists_of,
     make_experts,
+    terms_of,
 )
 from poe_predictor.kde import LOG_2PI, ConditionalKDE
-from poe_predictor.prediction import Prediction, check_shape_kind, validate_push_request
+from poe_predictor.lockstep import Rollout, run_alone, run_in_lockstep
+from poe_predictor.prediction import Prediction, PushInput, check_shape_kind, validate_push_request
 from poe_predictor.reductions import exp_shifted_in_place, max8, sum8
 from pushcell_common import rigid_body as rb
 from pushcell_common.rigid_body_compiled import se3_exp_into
@@ -155,6 +157,16 @@ class ProductDensity:
             np.concatenate(uniforms),
             np.concatenate(normals),
         )
+
+
+def conditioned_product(experts: list[Expert], context: StepContext) -> Rollout:
+    """The product of the experts' terms for one step (None when no expert has samples), as a
+    generator: it yields the experts' conditioning requests and is sent their conditionals
+    (lockstep module)."""
+    inputs = [expert.step_inputs(context) for expert in experts]
+    conditionals = yield [(expert.kde, y) for expert, (y, _) in zip(experts, inputs)]
+    terms = [term for (_, maps), found in zip(inputs, conditionals) for term in terms_of(maps, found)]
+    return ProductDensity(terms) if terms else None
 
 
 def _invertible_map(term: ExpertTerm) -> bool:
@@ -636,8 +648,7 @@ class PoEPredictor:
 
     def step_product(self, context: StepContext) -> ProductDensity | None:
         """The product of the experts' terms for one step, or None when no expert has samples."""
-        terms = [term for expert in self.experts_ for term in expert.prepare(context)]
-        return ProductDensity(terms) if terms else None
+        return run_alone(conditioned_product(self.experts_, context))
 
     def maximise(
         self, product: ProductDensity, rng: np.random.Generator, want_modes: bool = False, compiled: bool = True
@@ -732,7 +743,9 @@ class PoEPredictor:
         check_shape_kind(self.shape_kind_, shape, allow_other_kind)
         a = rep.as_matrices(fingers)
         rng = np.random.default_rng(self.seed)
-        poses, logs, branches = self._rollout(shape, a, rb.pose_vector_to_matrix(pose0), 0, rng, num_modes > 0)
+        poses, logs, branches = run_alone(
+            self._rollout(shape, a, rb.pose_vector_to_matrix(pose0), 0, rng, num_modes > 0)
+        )
         modes: list[tuple[float, Array]] = []
         if num_modes > 0 and branches:
             branches.sort(key=lambda b: -b[0])
@@ -745,14 +758,33 @@ class PoEPredictor:
             for weight, t, xi in chosen:
                 start = poses[t] @ rb.se3_exp(xi)
                 sub_rng = np.random.default_rng([self.seed, t])
-                tail, _, _ = self._rollout(shape, a, start, t + 1, sub_rng, False)
+                tail, _, _ = run_alone(self._rollout(shape, a, start, t + 1, sub_rng, False))
                 mode_poses = np.concatenate([poses[: t + 1], tail])
                 modes.append((weight, rb.matrix_to_pose_vector(mode_poses)))
         return Prediction(rb.matrix_to_pose_vector(poses), np.asarray(logs, float), modes)
 
+    def predict_many(self, pushes: list[PushInput], *, allow_other_kind: bool = False) -> list[Prediction]:
+        """predict() of each push (shape, initial object pose, finger stamps, finger poses), without
+        modes, the rollouts run side by side (lockstep module: their neighbour searches batched);
+        each prediction is the one predict() gives."""
+        self._check_fitted()
+        rollouts = []
+        for shape, initial_object_pose, finger_stamps_ns, finger_poses in pushes:
+            pose0, _stamps, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
+            check_shape_kind(self.shape_kind_, shape, allow_other_kind)
+            rng = np.random.default_rng(self.seed)
+            rollouts.append(
+                self._rollout(shape, rep.as_matrices(fingers), rb.pose_vector_to_matrix(pose0), 0, rng, False)
+            )
+        return [
+            Prediction(rb.matrix_to_pose_vector(poses), np.asarray(logs, float), [])
+            for poses, logs, _ in run_in_lockstep(rollouts)
+        ]
+
     def _rollout(self, shape: ObjectShape, a: Array, b0: Array, t0: int, rng: np.random.Generator, track: bool):
         """Poses (T - t0, 4, 4) from step t0 (pose b0) to the end, log densities, and (if track) the
-        alternative modes as (weight, step, xi)."""
+        alternative modes as (weight, step, xi); a generator of the steps' conditioning requests
+        (lockstep module)."""
         poses = [b0]
         logs = [0.0]
         branches: list[tuple[float, int, Array]] = []
@@ -765,7 +797,7 @@ class PoEPredictor:
                 poses.append(b)
                 logs.append(0.0)
                 continue
-            product = self.step_product(StepContext(shape, b, a[t], a[t + 1]))
+            product = yield from conditioned_product(self.experts_, StepContext(shape, b, a[t], a[t + 1]))
             if product is None:
                 poses.append(b)
                 logs.append(float("nan"))

@@ -318,3 +318,16 @@ def test_physics_poe_state_round_trip_and_shape_kind(physics_poe, box_data):
     np.testing.assert_array_equal(restored.predict(*args).object_poses, physics_poe.predict(*args).object_poses)
     with pytest.raises(PredictionInputError, match="kind"):
         physics_poe.predict(ObjectShape.standard_polyflap(), *args[1:])
+
+
+def test_physics_poe_pushes_side_by_side_are_those_one_by_one(physics_poe, box_data):
+    _, test = box_data
+    pushes = [(t.shape, t.object_poses[0], t.finger_stamps_ns[:40], t.finger_poses[:40]) for t in test]
+    together = physics_poe.predict_many(pushes)
+    energies_after_many = physics_poe.last_energies_.copy()
+    for push, prediction in zip(pushes, together):
+        alone = physics_poe.predict(*push)
+        np.testing.assert_array_equal(prediction.object_poses, alone.object_poses)
+        np.testing.assert_array_equal(prediction.log_densities, alone.log_densities)
+    # The energies left behind are the last push's, as after predict() of it.
+    np.testing.assert_array_equal(energies_after_many, physics_poe.last_energies_)

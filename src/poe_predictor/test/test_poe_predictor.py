@@ -92,6 +92,26 @@ def test_every_poe_method_learns_the_scenario(method, train_trials, test_trials)
     assert e < 0.8, (method, e)
 
 
+def test_pushes_predicted_side_by_side_are_those_predicted_one_by_one(poe_model, train_trials, test_trials):
+    # predict_many runs the rollouts in lock step with one neighbour search per expert and step
+    # for all of them; every row's conditional is the one of its own query, so nothing changes.
+    pushes = [(t.shape, t.object_poses[0], t.finger_stamps_ns, t.finger_poses) for t in test_trials]
+    short = test_trials[0]
+    pushes.append((short.shape, short.object_poses[0], short.finger_stamps_ns[:25], short.finger_poses[:25]))
+    for model in (poe_model, make_predictor("global_contact", generations=8).fit(train_trials[:60])):
+        together = model.predict_many(pushes)
+        assert len(together) == len(pushes)
+        for push, prediction in zip(pushes, together):
+            alone = model.predict(*push)
+            assert np.array_equal(prediction.object_poses, alone.object_poses)
+            assert np.array_equal(prediction.log_densities, alone.log_densities, equal_nan=True)
+            assert prediction.modes == []
+    assert poe_model.predict_many([]) == []
+    bad = (short.shape, short.object_poses[0], short.finger_stamps_ns[::-1], short.finger_poses)
+    with pytest.raises(PredictionInputError, match="strictly increasing"):
+        poe_model.predict_many([pushes[0], bad])
+
+
 def test_save_load_gives_identical_predictions(poe_model, test_trials, tmp_path):
     path = save_model(tmp_path / "model.npz", poe_model)
     loaded = load_model(path, expected_method="poe", expected_shape_kind="polyflap")

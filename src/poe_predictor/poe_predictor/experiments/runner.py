@@ -294,8 +294,12 @@ def run_unit(unit: Unit) -> dict[str, Any]:
             predictor, result["model_reused"] = fitted_predictor(unit, variant, train_pool)
         result["fit_s"] = time.perf_counter() - start
         start = time.perf_counter()
+        predictions = _predictions_side_by_side(predictor, test, unit.allow_other_kind)
         for k, (index, trial) in enumerate(zip(unit.test_idx, test)):
-            if predictor is None:
+            if predictions is not None:
+                predicted = np.asarray(predictions[k].object_poses, dtype=float)
+                finger_gap = None
+            elif predictor is None:
                 replay = train_pool[index]
                 if len(replay.object_poses) != len(trial.object_poses):
                     raise ValueError(
@@ -339,6 +343,15 @@ def run_unit(unit: Unit) -> dict[str, Any]:
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["traceback"] = traceback.format_exc(limit=4)
     return result
+
+
+def _predictions_side_by_side(predictor: Any, test: list, allow_other_kind: bool) -> list | None:
+    """The test trials' predictions from the predictor's predict_many (the rollouts side by side,
+    each the same as predict's: lockstep module), None for a predictor without it."""
+    if predictor is None or not hasattr(predictor, "predict_many"):
+        return None
+    pushes = [(t.shape, t.object_poses[0], t.finger_stamps_ns, t.finger_poses) for t in test]
+    return predictor.predict_many(pushes, allow_other_kind=allow_other_kind)
 
 
 def _where() -> str:
