@@ -160,6 +160,28 @@ def _identity_maps(n: int) -> Array:
     return np.broadcast_to(np.eye(6), (n, 1, 6, 6))
 
 
+_IDENTITY_MAP = _identity_maps(1)[0]  # (1, 6, 6), read-only: one frame, the object's own
+
+
+@njit(cache=True)
+def _global_step_inputs(b: Array, a: Array, a1: Array, extra: Array) -> Array:
+    """_global_inputs of one step, compiled, followed by `extra` (the parameter vector of Eq. 5.14,
+    or nothing): (1, 10 + len(extra)). The products sum in numpy's order, so the values are
+    features()' to the bit (checked on 2000 random poses)."""
+    y = np.empty((1, 10 + len(extra)))
+    for i in range(3):
+        y[0, i] = (b[0, i] * (a[0, 3] - b[0, 3]) + b[1, i] * (a[1, 3] - b[1, 3])) + b[2, i] * (a[2, 3] - b[2, 3])
+        y[0, 3 + i] = (b[0, i] * (a1[0, 3] - a[0, 3]) + b[1, i] * (a1[1, 3] - a[1, 3])) + b[2, i] * (a1[2, 3] - a[2, 3])
+        y[0, 6 + i] = b[2, i]  # world up in B: row 2 of B's rotation
+    y[0, 9] = b[2, 3]
+    for i in range(len(extra)):
+        y[0, 10 + i] = extra[i]
+    return y
+
+
+_NO_EXTRA = np.zeros(0)
+
+
 class GlobalExpert(Expert):
     """Eq. 5.6: Y = (finger centre in B, finger translation in B, up in B, height of B) (10-D)."""
 
@@ -169,6 +191,10 @@ class GlobalExpert(Expert):
         finger, motion, up, height = _global_inputs(shape, b, a, a1)
         y = np.concatenate([finger, motion, up, height], axis=-1)[:, None]
         return y, _identity_maps(len(b))
+
+    def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
+        y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, _NO_EXTRA)
+        return y, _IDENTITY_MAP
 
 
 class GlobalContactExpert(Expert):
@@ -196,6 +222,19 @@ class GlobalParamExpert(Expert):
         params = np.broadcast_to(shape_parameters(shape), (len(b), len(shape.dimensions) + 1))
         y = np.concatenate([finger, motion, up, height, params], axis=-1)[:, None]
         return y, _identity_maps(len(b))
+
+    def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
+        params = _shape_parameters_of(context.shape)
+        y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, params)
+        return y, _IDENTITY_MAP
+
+
+@functools.lru_cache(maxsize=64)
+def _shape_parameters_of(shape: ObjectShape) -> Array:
+    """shape_parameters, cached per shape (read-only)."""
+    params = shape_parameters(shape)
+    params.setflags(write=False)
+    return params
 
 
 # Twist (v, omega) dimensions of the object's motion that the global expert's local-linear
@@ -313,6 +352,10 @@ class ShapeExpert(Expert):
 
     def frames(self, shape: ObjectShape) -> Array:
         return _part_frames_of_kind(shape, self.part_kind)[0]
+
+    def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
+        frames, frame_maps = _part_frames_of_kind(context.shape, self.part_kind)
+        return _ground_step_features(context.object_pose, frames), frame_maps
 
     def features(self, shape, b, a, a1):
         frames, frame_maps = _part_frames_of_kind(shape, self.part_kind)
@@ -445,6 +488,17 @@ def _local_step_features(
         if unmodelled[i]:
             motion_map[i] = 0.0
     return y, motion_map, True
+
+
+def _ground_step_features(b: Array, frames: Array) -> Array:
+    """ShapeExpert.features of one step: rep.ground_relation_features of B T^{B,B^s} for each part
+    frame (F, 4), without the broadcasting (numpy's product, whose sums a plain loop does not
+    reproduce to the bit)."""
+    world_row = (b @ frames)[:, 2]  # (F, 4): row 2 of each part pose
+    y = np.empty((len(frames), 4))
+    y[:, 0] = world_row[:, 3]
+    y[:, 1:] = world_row[:, :3]
+    return y
 
 
 @functools.lru_cache(maxsize=64)

@@ -63,18 +63,14 @@ class ProductDensity:
 
     def __init__(self, terms: list[ExpertTerm]) -> None:
         self.terms = terms
-        k = len(terms)
-        sizes = np.array([len(t.conditional.weights) for t in terms], dtype=np.int64)
-        self.sizes = sizes
-        self.starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        self.k = k
+        self.k = len(terms)
+        self.sizes = np.array([len(t.conditional.weights) for t in terms], dtype=np.int64)
         self.samples = np.concatenate([t.conditional.z for t in terms])  # (N, 6), the Z_ki
         self.weights = np.concatenate([t.conditional.weights for t in terms])  # (N,)
-        self.bandwidths = np.stack([t.conditional.bandwidths for t in terms])  # (K, 6)
-        self.maps = np.stack([t.motion_map for t in terms])  # (K, 6, 6)
-        self.invertible = np.array([_invertible_map(t) for t in terms])
-        self.a_flat, self.u_flat, self.c, self.q_sum = _kernel_tables_of(
-            self.samples, self.weights, self.bandwidths, self.maps, self.starts, self.sizes
+        self.bandwidths = np.array([t.conditional.bandwidths for t in terms], dtype=float)  # (K, 6)
+        self.maps = np.array([t.motion_map for t in terms], dtype=float)  # (K, 6, 6)
+        self.starts, self.invertible, self.a_flat, self.u_flat, self.c, self.q_sum = _kernel_tables_of(
+            self.samples, self.weights, self.bandwidths, self.maps, self.sizes
         )
         self.u_flat_t = np.ascontiguousarray(self.u_flat.T)  # (6, N)
         # One term with an invertible map makes q_sum positive definite; marginal terms (rows of
@@ -169,19 +165,24 @@ def conditioned_product(experts: list[Expert], context: StepContext) -> Rollout:
     return ProductDensity(terms) if terms else None
 
 
-def _invertible_map(term: ExpertTerm) -> bool:
-    """A term's motion map is an adjoint (invertible) unless a marginal expert zeroed some rows."""
-    return bool(term.motion_map.any(axis=1).all())
-
-
 @njit(cache=True)
 def _kernel_tables_of(
-    z: Array, weights: Array, bandwidths: Array, maps: Array, starts: Array, sizes: Array
-) -> tuple[Array, Array, Array, Array]:
-    """ProductDensity's tables from its terms' samples, compiled: A_k = diag(1/h_k) M_k stacked
-    (6K, 6), the rows A_k^T zs_ki (N, 6) and constants c_ki = -||zs_ki||^2 / 2 + log w_ki + log
-    norm_k (N,) of the exponents of Eq. 5.24 (zs_ki = Z_ki / h_k), and sum_k A_k^T A_k (6, 6)."""
+    z: Array, weights: Array, bandwidths: Array, maps: Array, sizes: Array
+) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """ProductDensity's tables from its terms' samples, compiled: each term's first row in z (K,),
+    whether its motion map is invertible (K,; an adjoint is, unless a marginal expert zeroed some
+    rows), A_k = diag(1/h_k) M_k stacked (6K, 6), the rows A_k^T zs_ki (N, 6) and constants c_ki =
+    -||zs_ki||^2 / 2 + log w_ki + log norm_k (N,) of the exponents of Eq. 5.24 (zs_ki = Z_ki /
+    h_k), and sum_k A_k^T A_k (6, 6)."""
     k_count, n = len(sizes), len(z)
+    starts = np.zeros(k_count, np.int64)
+    for k in range(1, k_count):
+        starts[k] = starts[k - 1] + sizes[k - 1]
+    invertible = np.ones(k_count, np.bool_)
+    for k in range(k_count):
+        for i in range(6):
+            if not np.any(maps[k, i] != 0.0):
+                invertible[k] = False
     a = np.empty((k_count, 6, 6))
     for k in range(k_count):
         for i in range(6):
@@ -213,7 +214,7 @@ def _kernel_tables_of(
                 for j in range(6):
                     value += a[k, j, i] * a[k, j, m]
                 q_sum[i, m] += value
-    return a.reshape(k_count * 6, 6), u, c, q_sum
+    return starts, invertible, a.reshape(k_count * 6, 6), u, c, q_sum
 
 
 @njit(cache=True)
