@@ -375,6 +375,25 @@ def test_the_compiled_local_step_is_the_vectorised_local_features(inputs):
     )[2]
 
 
+@pytest.mark.parametrize(
+    "make_expert", [GlobalExpert, GlobalParamExpert, lambda: ShapeExpert("edge"), lambda: ShapeExpert("middle")]
+)
+def test_one_steps_inputs_are_the_features_of_that_step_to_the_bit(make_expert):
+    # step_inputs (the rollouts' path, without numpy's broadcasting) against features() (the
+    # training path): the same values, so that a prediction conditions on what training stored.
+    rng = np.random.default_rng(15)
+    expert = make_expert()
+    for shape in (ObjectShape.standard_polyflap(), ObjectShape("box", (0.1, 0.08, 0.06), 0.1)):
+        for _ in range(300):
+            b = rb.make_transform(rb.so3_exp(rng.normal(size=3)), rng.normal(size=3) * 0.3)
+            a = rb.make_transform(rb.so3_exp(rng.normal(size=3)), rng.normal(size=3) * 0.3)
+            a1 = a.copy()
+            a1[:3, 3] += rng.normal(size=3) * 0.01
+            y, maps = expert.step_inputs(StepContext(shape, b, a, a1))
+            y_all, maps_all = expert.features(shape, b[None], a[None], a1[None])
+            assert np.array_equal(y, y_all[0]) and np.array_equal(maps, maps_all[0])
+
+
 def test_the_vectorised_exponential_is_numpys_within_two_ulp():
     rng = np.random.default_rng(13)
     values = np.concatenate([-np.abs(rng.normal(scale=s, size=20000)) for s in (1e-3, 1.0, 30.0, 300.0)])
