@@ -806,7 +806,10 @@ class _PhysicsRollout:
     def _at_rest_step(self, physics: SimplifiedPhysics, b: Array, b_prev: Array, a: Array, a1: Array) -> bool:
         """An approach step the DE can skip: the object rested in the previous step, stands on the
         table without penetrating it, and the finger stays farther than a margin from it."""
-        if not np.allclose(b, b_prev, atol=1e-12) or physics.ground_depth(b[None])[0] > GROUND_TOLERANCE:
+        # np.allclose(b, b_prev, atol=1e-12) for finite poses, without its generic handling (~80 us).
+        if not np.all(np.abs(b - b_prev) <= 1e-12 + 1e-5 * np.abs(b_prev)):
+            return False
+        if physics.ground_depth(b[None])[0] > GROUND_TOLERANCE:
             return False
         margin = 2.0 * float(np.linalg.norm(a1[:3, 3] - a[:3, 3])) + REST_MARGIN
         return float(rep.finger_surface_distance(physics.shape, a1[:3, 3], b)) > margin
