@@ -44,6 +44,12 @@ from pushcell_common.shapes import ObjectShape
 Array = np.ndarray
 
 
+# Per-shape tables (plates, part frames, parameters) are cached. A unit's rollouts run side by side
+# (lockstep module) and each step visits every test trial's shape: with 64 entries the 111 varied
+# shapes of an Exp. 6 or 7 fold evicted each other at every step. A few kB a shape.
+SHAPE_CACHE_SIZE = 4096
+
+
 def shape_parameters(shape: ObjectShape) -> Array:
     """The parameter vector X of Eq. 5.14: the shape's dimensions and its mass."""
     return np.array([*shape.dimensions, shape.mass], dtype=float)
@@ -229,7 +235,7 @@ class GlobalParamExpert(Expert):
         return y, _IDENTITY_MAP
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)
 def _shape_parameters_of(shape: ObjectShape) -> Array:
     """shape_parameters, cached per shape (read-only)."""
     params = shape_parameters(shape)
@@ -365,7 +371,7 @@ class ShapeExpert(Expert):
         return y, maps
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)
 def _plate_tables(shape: ObjectShape) -> tuple[Array, Array, Array]:
     """(centres (L,3), rotations (L,3,3), half extents (L,3)) of a shape's plates (cached per shape)."""
     plates = shape.plates
@@ -376,7 +382,7 @@ def _plate_tables(shape: ObjectShape) -> tuple[Array, Array, Array]:
     )
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)
 def _center_of_mass(shape: ObjectShape) -> Array:
     return np.asarray(shape.center_of_mass(), dtype=float)
 
@@ -501,7 +507,7 @@ def _ground_step_features(b: Array, frames: Array) -> Array:
     return y
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)
 def _part_frames_of_kind(shape: ObjectShape, kind: str) -> tuple[Array, Array]:
     """(T^{B,B^s} (F,4,4), motion maps (F,6,6)) of a shape's part frames of one kind (cached per shape)."""
     poses = [p.pose_in_body for p in rep.part_frames(shape) if p.kind == kind]
