@@ -86,8 +86,10 @@ def test_plan_path_from_the_current_state_and_execute_it(ros_env, tmp_path):
         deadline = time.monotonic() + 60.0
         while True:
             future = client.call_async(request)
-            executor.spin_until_future_complete(future, timeout_sec=120.0)
+            # The whole test takes ~12 s here; under a loaded 2-core machine one answer took over 120 s.
+            executor.spin_until_future_complete(future, timeout_sec=300.0)
             res = future.result()
+            assert res is not None, "plan_path: no answer in 300 s\n" + "".join(log[-30:])
             if res.success or "no /joint_states" not in res.message or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
