@@ -125,7 +125,7 @@ def _partners_and_masks(keys: Array, starts: Array, runs: Array, crossover: floa
         for p in range(size):
             row = keys[g, p]
             # The three smallest keys in one pass, kept in ascending order (a tie keeps the earlier);
-            # their values are kept beside their indices (inf: none yet), not read back from row.
+            # their values are kept beside their indices (inf: none yet, which any key is below).
             first, second, third = 0, -1, -1
             low1, low2, low3 = row[0], np.inf, np.inf
             for i in range(1, others):
@@ -133,10 +133,10 @@ def _partners_and_masks(keys: Array, starts: Array, runs: Array, crossover: floa
                 if key < low1:
                     first, second, third = i, first, second
                     low1, low2, low3 = key, low1, low2
-                elif second < 0 or key < low2:
+                elif key < low2:
                     second, third = i, second
                     low2, low3 = key, low2
-                elif third < 0 or key < low3:
+                elif key < low3:
                     third = i
                     low3 = key
             partners[g, p, 0] = (p + first + 1) % size

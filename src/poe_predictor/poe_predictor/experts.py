@@ -361,7 +361,8 @@ class ShapeExpert(Expert):
 
     def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
         frames, frame_maps = _part_frames_of_kind(context.shape, self.part_kind)
-        return _ground_step_features(context.object_pose, frames), frame_maps
+        # One pose times the F frames, without features()' broadcasting (numpy's product either way).
+        return rep.ground_relation_features(context.object_pose @ frames), frame_maps
 
     def features(self, shape, b, a, a1):
         frames, frame_maps = _part_frames_of_kind(shape, self.part_kind)
@@ -494,17 +495,6 @@ def _local_step_features(
         if unmodelled[i]:
             motion_map[i] = 0.0
     return y, motion_map, True
-
-
-def _ground_step_features(b: Array, frames: Array) -> Array:
-    """ShapeExpert.features of one step: rep.ground_relation_features of B T^{B,B^s} for each part
-    frame (F, 4), without the broadcasting (numpy's product, whose sums a plain loop does not
-    reproduce to the bit)."""
-    world_row = (b @ frames)[:, 2]  # (F, 4): row 2 of each part pose
-    y = np.empty((len(frames), 4))
-    y[:, 0] = world_row[:, 3]
-    y[:, 1:] = world_row[:, :3]
-    return y
 
 
 @functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)
