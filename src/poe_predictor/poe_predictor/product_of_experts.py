@@ -739,14 +739,10 @@ class PoEPredictor:
         alternative trajectories branching at the steps with the strongest second mode of the
         product (e.g. tip versus topple), weighted by that mode's share of the two densities.
         """
-        self._check_fitted()
-        pose0, _stamps, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
-        check_shape_kind(self.shape_kind_, shape, allow_other_kind)
-        a = rep.as_matrices(fingers)
-        rng = np.random.default_rng(self.seed)
-        poses, logs, branches = run_alone(
-            self._rollout(shape, a, rb.pose_vector_to_matrix(pose0), 0, rng, num_modes > 0)
+        a, rollout = self._push_rollout(
+            shape, initial_object_pose, finger_stamps_ns, finger_poses, allow_other_kind, num_modes > 0
         )
+        poses, logs, branches = run_alone(rollout)
         modes: list[tuple[float, Array]] = []
         if num_modes > 0 and branches:
             branches.sort(key=lambda b: -b[0])
@@ -768,19 +764,29 @@ class PoEPredictor:
         """predict() of each push (shape, initial object pose, finger stamps, finger poses), without
         modes, the rollouts run side by side (lockstep module: their neighbour searches batched);
         each prediction is the one predict() gives."""
-        self._check_fitted()
-        rollouts = []
-        for shape, initial_object_pose, finger_stamps_ns, finger_poses in pushes:
-            pose0, _stamps, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
-            check_shape_kind(self.shape_kind_, shape, allow_other_kind)
-            rng = np.random.default_rng(self.seed)
-            rollouts.append(
-                self._rollout(shape, rep.as_matrices(fingers), rb.pose_vector_to_matrix(pose0), 0, rng, False)
-            )
+        rollouts = [self._push_rollout(*push, allow_other_kind, False)[1] for push in pushes]
         return [
             Prediction(rb.matrix_to_pose_vector(poses), np.asarray(logs, float), [])
             for poses, logs, _ in run_in_lockstep(rollouts)
         ]
+
+    def _push_rollout(
+        self,
+        shape: ObjectShape,
+        initial_object_pose: Array,
+        finger_stamps_ns: Array,
+        finger_poses: Array,
+        allow_other_kind: bool,
+        track: bool,
+    ) -> tuple[Array, Rollout]:
+        """The finger matrices (T, 4, 4) and the rollout of a checked push from step 0, seeded as
+        predict's; a bad push is refused here, before any rollout runs."""
+        self._check_fitted()
+        pose0, _stamps, fingers = validate_push_request(shape, initial_object_pose, finger_stamps_ns, finger_poses)
+        check_shape_kind(self.shape_kind_, shape, allow_other_kind)
+        a = rep.as_matrices(fingers)
+        rng = np.random.default_rng(self.seed)
+        return a, self._rollout(shape, a, rb.pose_vector_to_matrix(pose0), 0, rng, track)
 
     def _rollout(self, shape: ObjectShape, a: Array, b0: Array, t0: int, rng: np.random.Generator, track: bool):
         """Poses (T - t0, 4, 4) from step t0 (pose b0) to the end, log densities, and (if track) the
