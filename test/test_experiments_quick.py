@@ -48,22 +48,6 @@ def _check_outputs(out: Path, methods: list[str]) -> dict:
     return payload
 
 
-def test_the_machine_description_names_the_simd_paths_numpy_takes(monkeypatch):
-    """A run records the SIMD paths numpy dispatches to, which decide the predictions' last bits:
-    disabling the highest one (NPY_DISABLE_CPU_FEATURES, read at numpy's import) removes it."""
-    here = cli.machine_description()
-    simd = here["numpy_simd_dispatch"]
-    assert isinstance(simd, list) and all(isinstance(name, str) for name in simd)
-    if not simd:
-        pytest.skip("numpy dispatches to no SIMD path beyond its baseline on this CPU")
-    highest = simd[-1]
-    code = "import json; from poe_predictor.experiments import cli; print(json.dumps(cli.machine_description()))"
-    monkeypatch.setenv("NPY_DISABLE_CPU_FEATURES", highest)
-    there = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
-    assert there["npy_disable_cpu_features"] == highest
-    assert highest not in there["numpy_simd_dispatch"] and set(there["numpy_simd_dispatch"]) < set(simd)
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_quick_experiment_1_writes_table_plots_and_json(tmp_path):

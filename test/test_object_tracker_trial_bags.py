@@ -53,6 +53,7 @@ def test_rendered_pushes_are_tracked_into_valid_trial_bags_close_to_ground_truth
     meta = json.loads((tracked / "pushes.json").read_text())
     assert meta["scenario"] == "mixed" and meta["tracking"]["init"] == "image"
     assert meta["tracking"]["settings"]["radii"] and meta["tracking"]["camera"]["width"] == 320
+    assert isinstance(meta["tracking"]["machine"]["numpy_simd_dispatch"], list)
     for i in range(2):
         source = read_trial(images / trial_name(i), require_object_trajectory=True)
         out = read_trial(tracked / trial_name(i), require_object_trajectory=True)

@@ -50,6 +50,7 @@ from object_tracker import TRACKER_VERSION
 from object_tracker.images import ImageError, image_to_rgb
 from object_tracker.model import Camera, body_symmetries, pose_errors
 from object_tracker.tracker import EdgeTracker, TrackerSettings, TrackResult
+from pushcell_common.machine import machine_description
 from pushcell_common.rigid_body import Array, matrix_to_pose_vector, pose_vector_to_matrix
 from pushcell_common.trial_bag import (
     FINGER_TOPIC,
@@ -409,6 +410,7 @@ def track_directory(
         "track_cpu_s_per_trial": float(np.mean([r["track_cpu_s"] for r in rows])),
         "wall_s": wall,
         "jobs": jobs,
+        "machine": machine_description(),  # numpy's SIMD paths change some tracked poses' last bits
     }
     (out_dir / METADATA_NAME).write_text(json.dumps(meta, indent=1))
     return meta

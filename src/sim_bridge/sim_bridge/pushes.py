@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from pushcell_common.machine import machine_description
 from pushcell_common.rigid_body import (
     Array,
     make_transform,
@@ -459,6 +460,7 @@ def generate_pushes(
         "physics_settings": physics_preset(physics).to_dict(),
         "base_shape": shape.to_dict(),
         "camera": None if camera_size is None else _camera_meta(TableCamera(*camera_size)),
+        "machine": machine_description(),  # the renders' and contacts' last bits may depend on it
         "trials": infos,
     }
     (out / "pushes.json").write_text(json.dumps(meta, indent=1))

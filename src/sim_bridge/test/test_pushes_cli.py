@@ -46,6 +46,7 @@ def test_bags_read_back_with_rosbags_and_mcap_and_do_not_depend_on_jobs(tmp_path
     assert [t["name"] for t in meta["trials"]] == ["trial_0000", "trial_0001", "trial_0002"]
     assert meta["scenario"] == "mixed" and meta["seed"] == 4 and meta["physics"] == "nominal"
     assert meta["sim_version"] == SIM_VERSION
+    assert isinstance(meta["machine"]["numpy_simd_dispatch"], list)  # whose last bits these are
     for name in ("trial_0000", "trial_0001", "trial_0002"):
         a, b = read_trial(one / name, require_object_trajectory=True), read_trial(two / name)
         assert np.array_equal(a.object_poses, b.object_poses) and np.array_equal(a.finger_poses, b.finger_poses)

@@ -13,7 +13,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -23,6 +22,7 @@ from pathlib import Path
 
 from poe_predictor.experiments import plots, report, runner, trials
 from poe_predictor.experiments.definitions import DEFAULT_FOLDS, EXPERIMENTS, FIGURES, METHODS, experiment_ids
+from pushcell_common.machine import machine_description
 
 QUICK_FOLDS = 2
 GENERAL_METHODS = ("global", "poe", "poe_local", "lwpr", "knn", "physics")  # meaningful in every experiment
@@ -61,43 +61,6 @@ def _settings(exp_id: int, args: argparse.Namespace) -> dict:
     else:
         methods = list(exp.quick_methods if args.quick else exp.methods)
     return {"folds": folds, "train_trials": n_train, "test_trials": n_test, "methods": methods}
-
-
-def machine_description() -> dict:
-    """Where the run ran: cores, platform, CPU model, and the SIMD code paths numpy dispatches to.
-
-    Predictions are equal to the bit only between runs whose numpy took the same paths (its
-    AVX-512 paths round differently from its AVX2 ones; results/README.md, notes), so a run
-    records them and any NPY_DISABLE_CPU_FEATURES it was given.
-    """
-    cpu: dict[str, str] = {}  # the first processor's model name, family and model (Linux)
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = (part.strip() for part in line.partition(":"))
-            if key in ("model name", "cpu family", "model"):
-                cpu.setdefault(key, value)
-            elif not key and cpu:
-                break  # the end of the first processor's block
-    except OSError:
-        pass  # not Linux
-    cpu_model = None
-    if "model name" in cpu:
-        cpu_model = cpu["model name"] + (
-            f" (family {cpu['cpu family']}, model {cpu['model']})" if "cpu family" in cpu and "model" in cpu else ""
-        )
-    try:
-        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
-
-        simd = [name for name in __cpu_dispatch__ if __cpu_features__.get(name)]
-    except ImportError:  # numpy's private module moved: record what is known
-        simd = None
-    return {
-        "cpus": os.cpu_count(),
-        "platform": platform.platform(),
-        "cpu_model": cpu_model,
-        "numpy_simd_dispatch": simd,
-        "npy_disable_cpu_features": os.environ.get("NPY_DISABLE_CPU_FEATURES"),
-    }
 
 
 def write_figures(
