@@ -9,7 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from object_tracker.edges import prepare_image
 from object_tracker.model import body_symmetries, pose_errors
+from object_tracker.tracker import EdgeTracker
+from object_tracker.trial_tracking import poses_at, read_trial_images, track_images
 from pushcell_common.rigid_body import pose_vector_to_matrix
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import read_trial, typestore
@@ -108,3 +111,30 @@ def test_a_bag_without_images_is_refused_naming_the_file(tmp_path):
         [*PUSHCELL, "track", str(empty), "--out", str(tmp_path / "o2")], capture_output=True, text=True
     )
     assert done.returncode == 2 and "no trial bags" in done.stderr
+
+
+@pytest.mark.slow
+def test_a_flap_lying_on_its_flange_is_not_initialised_standing_on_its_edges(tmp_path):
+    # Reality trial 189 of the mixed pool (seed 1): from the cell camera at 320x240 the polyflap
+    # lying on its bottom flange (the truth) fits the edges with confidence 0.966, the same flap
+    # standing on both flanges' edges with 0.987; tracker version 2 took the latter and held it
+    # for 110 frames, 64-76 mm off. Every push starts from the upright resting pose.
+    scenario = with_timing(get_scenario("mixed"), duration=2.0, move_start=0.3, move_end=1.7)
+    spec = sample_trial(scenario, ObjectShape.standard_polyflap(), 1, 189)
+    camera = TableCamera(320, 240)
+    with CellWorld(REALITY) as world:
+        result = simulate_push(world, spec.shape, spec.object_pose, spec.plan, camera)
+    write_push_trial(tmp_path / "trial", spec, result, camera)
+    data = read_trial_images(tmp_path / "trial")
+    tracked = track_images(data)
+    truth = poses_at(data.image_stamps_ns, data.trial.object_stamps_ns, data.trial.object_poses)
+    errors = [
+        pose_errors(pose_vector_to_matrix(a), pose_vector_to_matrix(b), body_symmetries(data.trial.shape))
+        for a, b in zip(tracked.poses, truth)
+    ]
+    pos, rot = np.array(errors).T
+    assert pos.max() < 5.0 and rot.max() < 5.0, (pos.max(), rot.max())
+    # It is the alike-looking pose that was rejected, not an easy first frame.
+    search = EdgeTracker(data.trial.shape, data.camera, data.world_from_camera).initializer()
+    lying, standing = (search.search(prepare_image(data.rgb(0)), data.rgb(0), upright_only=u) for u in (True, False))
+    assert standing[1] > lying[1] and standing[0][2, 2] < 0.2 < 0.98 < lying[0][2, 2]

@@ -3,5 +3,6 @@
 # Raised whenever tracking the same images would give other poses: cached tracked trial pools are
 # keyed by it (`pushcell track --version` prints it, pushes.json records it). 2: the pose fit's
 # Gauss-Newton compiled (edges._gauss_newton: the same steps, which may stop one iteration apart
-# at the convergence tolerance).
-TRACKER_VERSION = 2
+# at the convergence tolerance). 3: the first pose found is taken upright among the resting poses
+# where an upright one fits about as well (trial_tracking._upright_frame).
+TRACKER_VERSION = 3

@@ -131,9 +131,13 @@ class RestingPoseSearch:
             out.append(mask.astype(bool))
         return out
 
-    def candidate_poses(self, rgb: np.ndarray, near: Array | None = None) -> list[tuple[float, Array]]:
-        """(IoU, world pose) candidates, best first."""
+    def candidate_poses(
+        self, rgb: np.ndarray, near: Array | None = None, upright_only: bool = False
+    ) -> list[tuple[float, Array]]:
+        """(IoU, world pose) candidates, best first; upright_only: of the resting poses with the
+        body z axis up only."""
         scored: list[tuple[float, Array]] = []
+        rests = [(r, c) for r, c in zip(self.rest_poses, self.rest_com) if not upright_only or _is_upright(r)]
         for blob_mask in self.blobs(rgb):
             ys, xs = np.nonzero(blob_mask)
             centroid = np.array([xs.mean(), ys.mean()])
@@ -141,7 +145,7 @@ class RestingPoseSearch:
                 g = self._ground_point(centroid, 0.02)
                 if g is None or np.linalg.norm(g[:2] - near[:2]) > self.near_radius:
                     continue
-            for rest, com in zip(self.rest_poses, self.rest_com):
+            for rest, com in rests:
                 g = self._ground_point(centroid, float(com[2]))
                 if g is None:
                     continue
@@ -171,14 +175,18 @@ class RestingPoseSearch:
         scored.sort(key=lambda item: -item[0])
         return scored
 
-    def search(self, image: EdgeImage, rgb: np.ndarray, near: Array | None = None) -> tuple[Array, float] | None:
+    def search(
+        self, image: EdgeImage, rgb: np.ndarray, near: Array | None = None, upright_only: bool = False
+    ) -> tuple[Array, float] | None:
         """Best (world pose, confidence) or None when nothing like the object is in view.
 
-        image: the tracker's prepared image of rgb; near: look first around this world point.
+        image: the tracker's prepared image of rgb; near: look first around this world point;
+        upright_only: only in the resting poses with the body z axis up (the pose every push
+        starts from), for a caller that knows the object was placed so.
         """
-        cands = self.candidate_poses(rgb, near)
+        cands = self.candidate_poses(rgb, near, upright_only)
         if not cands and near is not None:
-            cands = self.candidate_poses(rgb, None)
+            cands = self.candidate_poses(rgb, None, upright_only)
         if not cands:
             return None
         chosen: list[Array] = []
@@ -219,6 +227,11 @@ class RestingPoseSearch:
             options.append((round(c2, 2), -mean, p, c))
         options.sort(key=lambda o: (o[0], o[1]), reverse=True)
         return options[0][2], options[0][3]
+
+
+def _is_upright(world_from_body: Array, tolerance: float = math.radians(10)) -> bool:
+    """Whether the body z axis points up, within tolerance."""
+    return bool(world_from_body[2, 2] >= math.cos(tolerance))
 
 
 def _close(a: Array, b: Array, distance: float = 0.01, angle: float = math.radians(20)) -> bool:

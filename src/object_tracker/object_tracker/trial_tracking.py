@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from object_tracker import TRACKER_VERSION
+from object_tracker.edges import prepare_image
 from object_tracker.images import ImageError, image_to_rgb
 from object_tracker.model import Camera, body_symmetries, pose_errors
 from object_tracker.tracker import EdgeTracker, TrackerSettings, TrackResult
@@ -234,24 +235,35 @@ def track_images(data: TrialImages, init: str = "image", settings: TrackerSettin
     return TrackedImages(out, conf, lost, init_conf, found[0], cpu)
 
 
-def _upright_frame(tracker: EdgeTracker, rgb: np.ndarray, found: TrackResult) -> TrackResult:
-    """Of the look-alike poses (body symmetries) of the first pose found from the image, the one
-    with the body z axis most nearly up, when it fits about as well (confidence within 0.1).
+def _upright_frame(tracker: EdgeTracker, rgb: np.ndarray, found: TrackResult, margin: float = 0.1) -> TrackResult:
+    """The first pose found from the image, turned body z up where an upright pose fits about as
+    well (confidence within margin): first of its look-alike poses (body symmetries), then of the
+    shape's resting poses (a search of the upright resting pose alone).
 
     Deviation, standing in for the thesis's hand initialisation: a person tells the tracker which
-    flange is which; at 320x240 the standard polyflap's two flanges look alike up to the 4 mm plate
-    thickness, and the image alone picked the swapped frame in one of 10 trials. Every push starts
-    with the object in the scenario's resting pose, body z up (sim_bridge.pushes.resting_pose).
+    flange is which, and how the object was placed. At 320x240 the standard polyflap's two flanges
+    look alike up to the 4 mm plate thickness (the image alone picked the swapped frame in one of
+    10 trials), and from the cell camera a polyflap lying on one flange can fit the edges of one
+    standing on both flanges' edges better (reality trial 189 of the mixed pool, seed 1: 0.987
+    against 0.966; held for 110 frames, 64-76 mm off). Every push starts with the object in the
+    scenario's resting pose, body z up (sim_bridge.pushes.resting_pose).
     """
     upright = max((found.pose @ s for s in tracker.symmetries), key=lambda p: p[2, 2])
-    if np.allclose(upright, found.pose):
-        return found
-    alternative = tracker.initialize(rgb, upright)
-    if alternative.pose is not None and alternative.confidence >= found.confidence - 0.1:
-        return alternative
-    tracker.set_pose(found.pose)
-    tracker.confidence = found.confidence
-    return found
+    best, moved = found, False  # moved: the tracker's state was re-initialised
+    if not np.allclose(upright, found.pose):
+        alternative, moved = tracker.initialize(rgb, upright), True
+        if alternative.pose is not None and alternative.confidence >= found.confidence - margin:
+            best = alternative
+    if best.pose[2, 2] < np.cos(np.radians(10.0)):
+        searched = tracker.initializer().search(prepare_image(rgb), rgb, upright_only=True)
+        if searched is not None and searched[1] >= found.confidence - margin:
+            alternative, moved = tracker.initialize(rgb, searched[0]), True
+            if alternative.pose is not None and alternative.confidence >= found.confidence - margin:
+                best = alternative
+    if moved:  # the last initialisation may have been of an alternative not taken
+        tracker.set_pose(best.pose)
+        tracker.confidence = best.confidence
+    return best
 
 
 def _at_or_before(stamps: Array, stamp: int) -> int:
