@@ -138,3 +138,36 @@ def test_a_flap_lying_on_its_flange_is_not_initialised_standing_on_its_edges(tmp
     search = EdgeTracker(data.trial.shape, data.camera, data.world_from_camera).initializer()
     lying, standing = (search.search(prepare_image(data.rgb(0)), data.rgb(0), upright_only=u) for u in (True, False))
     assert standing[1] > lying[1] and standing[0][2, 2] < 0.2 < 0.98 < lying[0][2, 2]
+
+
+def _first_frame(index: int):
+    """The first camera frame of reality trial index of the mixed pool (seed 1), as a TrialImages."""
+    import tempfile
+
+    scenario = with_timing(get_scenario("mixed"), duration=1.0, move_start=0.3, move_end=0.7)
+    spec = sample_trial(scenario, ObjectShape.standard_polyflap(), 1, index)
+    camera = TableCamera(320, 240)
+    with CellWorld(REALITY) as world:
+        result = simulate_push(world, spec.shape, spec.object_pose, spec.plan, camera)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_push_trial(Path(tmp) / "trial", spec, result, camera)
+        return read_trial_images(Path(tmp) / "trial")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", [462, 624, 791])
+def test_the_resting_pose_search_finds_a_flap_whose_upright_flange_is_seen_edge_on(index):
+    # Tracker version 2 initialised these three reality trials 69-71 mm off (a wrong yaw, the
+    # upright flange on another edge): 462 and 624 because candidates a yaw step apart were merged
+    # before refinement, 791 because the wrong pose's edges fit better (0.980 against 0.971).
+    data = _first_frame(index)
+    tracker = EdgeTracker(data.trial.shape, data.camera, data.world_from_camera)
+    found = tracker.initialize(data.rgb(0))
+    truth = pose_vector_to_matrix(data.trial.object_poses[0])
+    pos, rot = pose_errors(found.pose, truth, body_symmetries(data.trial.shape))
+    assert pos < 3.0 and rot < 3.0, (pos, rot)
+    if index == 791:  # edges alone would not do
+        tracker = EdgeTracker(data.trial.shape, data.camera, data.world_from_camera)
+        tracker.initializer().silhouette_weight = 0.0
+        pos, _ = pose_errors(tracker.initialize(data.rgb(0)).pose, truth, body_symmetries(data.trial.shape))
+        assert pos > 50.0

@@ -4,5 +4,6 @@
 # keyed by it (`pushcell track --version` prints it, pushes.json records it). 2: the pose fit's
 # Gauss-Newton compiled (edges._gauss_newton: the same steps, which may stop one iteration apart
 # at the convergence tolerance). 3: the first pose found is taken upright among the resting poses
-# where an upright one fits about as well (trial_tracking._upright_frame).
+# where an upright one fits about as well (trial_tracking._upright_frame), and the resting-pose search
+# keeps more candidates and ranks them by their silhouettes too (initialization.RestingPoseSearch).
 TRACKER_VERSION = 3

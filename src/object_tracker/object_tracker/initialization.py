@@ -6,8 +6,11 @@
    (ObjectShape.stable_resting_poses) and a yaw grid, place the object on the table under the
    blob (its centre of mass on the blob's viewing ray), align the rendered silhouette's centroid
    with the blob's, and score the silhouette overlap (intersection over union).
-3. Refine the best candidates with the edge tracker's coarse-to-fine moving edges and keep the
-   one with the highest edge confidence.
+3. Refine the best candidates (those one yaw step or 3 mm apart kept apart: they refine to
+   different fits) with the edge tracker's coarse-to-fine moving edges and keep the one ranked
+   highest by edge confidence, less the mean edge distance, plus the refined silhouette's overlap
+   with the foreground (edges alone preferred a wrong pose in 3 of 1000 reality trials' first
+   frames, 69-71 mm off, where a flange is seen nearly edge-on).
 """
 
 from __future__ import annotations
@@ -35,9 +38,10 @@ class RestingPoseSearch:
         yaw_step_deg: float = 15.0,
         work_width: int = 160,
         colour_threshold: float = 35.0,
-        candidates: int = 10,
+        candidates: int = 16,
         near_radius: float = 0.2,
         residual_weight: float = 0.2,
+        silhouette_weight: float = 0.2,
     ) -> None:
         self.shape = shape
         self.camera = camera
@@ -46,9 +50,12 @@ class RestingPoseSearch:
         self.factor = min(1.0, work_width / camera.width)
         self.small = camera.scaled(self.factor)
         self.yaws = np.radians(np.arange(0.0, 360.0, yaw_step_deg))
+        # Candidates one yaw step apart are kept apart: they can refine to different fits.
+        self.distinct_angle = math.radians(0.5 * yaw_step_deg)
         self.colour_threshold = colour_threshold
         self.candidates = candidates
         self.residual_weight = residual_weight
+        self.silhouette_weight = silhouette_weight
         self.near_radius = near_radius
         self.rest_poses = shape.stable_resting_poses()
         com = shape.center_of_mass()
@@ -191,23 +198,32 @@ class RestingPoseSearch:
             return None
         chosen: list[Array] = []
         for _iou, pose in cands:
-            if any(_close(pose, c) for c in chosen):
+            if any(_close(pose, c, distance=0.003, angle=self.distinct_angle) for c in chosen):
                 continue
             chosen.append(pose)
             if len(chosen) >= self.candidates:
                 break
         if self.tracker is None:
             return chosen[0], cands[0][0]
-        best = None
         radii = (0.05, 0.035, *self.tracker.settings.radii)
+        refined_poses, confidences, ranks = [], [], []
         for pose in chosen:
             refined, conf = self.tracker.refine(image, pose, radii=radii, planar_rounds=len(radii))
             # Look-alike views (a V seen from its convex or concave side) reach similar
             # confidences: prefer the closer sub-pixel fit too.
             _, mean = self.tracker.score(image, self.tracker.camera_from_world @ refined, with_residual=True)
-            rank = conf - self.residual_weight * min(mean, 1.5)
-            if best is None or rank > best[2]:
-                best = (refined, conf, rank)
+            refined_poses.append(refined)
+            confidences.append(conf)
+            ranks.append(conf - self.residual_weight * min(mean, 1.5))
+        if self.silhouette_weight > 0:
+            # Edges alone can fit a flange seen edge-on to the wrong side: the filled silhouette
+            # tells them apart (intersection over union with everything that is not table).
+            fg = self.foreground(rgb)
+            for k, sil in enumerate(self._silhouettes(np.array(refined_poses), fg.shape)):
+                union = np.count_nonzero(sil | fg)
+                ranks[k] += self.silhouette_weight * (np.count_nonzero(sil & fg) / union if union else 0.0)
+        k = int(np.argmax(ranks))
+        best = (refined_poses[k], confidences[k], ranks[k])
         return self._disambiguate(image, best[0], best[1], radii)
 
     def _disambiguate(self, image: EdgeImage, pose: Array, conf: float, radii) -> tuple[Array, float]:
