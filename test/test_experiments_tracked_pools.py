@@ -65,3 +65,29 @@ def test_ensure_pool_renders_tracks_and_caches_a_tracked_pool(tmp_path):
     lines.clear()
     assert trials.ensure_pool(pool, 1, cache=tmp_path, log=lines.append) == directory and not lines
     assert np.all(np.isfinite(loaded[0].object_poses))
+    # What results.json records of it, and the table's notes.
+    made = trials.pool_provenance(directory)
+    assert made["name"] == directory.name and made["count"] == 2 and made["machine"]["cpu_model"] is not None
+    assert made["tracking"]["tracker_version"] == TRACKER_VERSION
+    assert made["tracking"]["pos_err_mm_mean"] == meta["tracking"]["pos_err_mm_mean"]
+    assert made["tracking"]["trials_with_a_frame_over_10mm"] in (0, 1, 2)
+    here = trials.pool_notes(made, made["machine"])
+    assert len(here) == 1 and "tracked poses against the simulator's ground truth" in here[0]
+
+
+def test_pool_notes_say_when_a_pool_was_made_on_another_machine(tmp_path):
+    machine = {"cpu_model": "A", "numpy_simd_dispatch": ["X86_V3"], "npy_disable_cpu_features": None}
+    other = machine | {"numpy_simd_dispatch": ["X86_V3", "X86_V4"]}
+    rows = [{"name": f"trial_{i:04d}", "tracking": {"pos_err_mm_max": m}} for i, m in enumerate((3.0, 12.5, 40.0))]
+    summary = {"pos_err_mm_mean": 1.5, "pos_err_mm_max": 40.0, "rot_err_deg_mean": 0.9, "rot_err_deg_max": 30.0}
+    meta = {"sim_version": 7, "count": 3, "machine": machine, "trials": rows}
+    meta["tracking"] = {"tracker_version": 3, "machine": other, **summary}
+    (tmp_path / "pushes.json").write_text(json.dumps(meta))
+    made = trials.pool_provenance(tmp_path)
+    assert made["tracking"]["trials_with_a_frame_over_10mm"] == 2
+    notes = trials.pool_notes(made, machine)
+    assert len(notes) == 2 and notes[0].startswith(f"{tmp_path.name}: tracked on another machine")
+    assert "worst frame 40.0 mm, 30.0 deg; 2 trial(s)" in notes[1]
+    # A pool that records no machine (made before they did) is not called foreign.
+    (tmp_path / "pushes.json").write_text(json.dumps({"sim_version": 7, "count": 3}))
+    assert trials.pool_notes(trials.pool_provenance(tmp_path), machine) == []

@@ -158,6 +158,7 @@ def merge(sources: list[str], out: Path) -> int:
 
 def run(args: argparse.Namespace) -> int:
     wall_start = time.perf_counter()
+    this_machine = machine_description()
     commit = _commit()  # the code the run starts with (workers import it now)
     ids = experiment_ids(args.id)
     out = Path(args.out)
@@ -197,6 +198,9 @@ def run(args: argparse.Namespace) -> int:
         else:
             test_count = s["test_trials"]
             test_dir = trials.ensure_pool(exp.test, test_count, cache, jobs, log)
+        pools = [trials.pool_provenance(d) for d in dict.fromkeys([str(train_dir), str(test_dir)])]
+        for pool in pools:
+            notes.setdefault(exp_id, []).extend(trials.pool_notes(pool, this_machine))
         for directory, count in {(str(train_dir), train_count), (str(test_dir), test_count)}:
             bad = trials.implausible_trials(directory, count)
             if bad:
@@ -231,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
             "sizes": sizes,
             "train_pool": str(Path(train_dir).name),
             "test_pool": str(Path(test_dir).name),
+            "pools": pools,
             "train": asdict(exp.train),
             "test": asdict(exp.test) if exp.test else None,
             "protocol": "K-fold CV in one pool" if exp.test is None else "K folds of separate training and test pools",

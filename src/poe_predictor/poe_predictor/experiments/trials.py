@@ -117,6 +117,68 @@ def pool_tracker_version(directory: Path) -> str | None:
     return None if version is None else str(version)
 
 
+TRACKING_SUMMARY_KEYS = ("pos_err_mm_mean", "pos_err_mm_max", "rot_err_deg_mean", "rot_err_deg_max")
+
+
+def pool_provenance(directory: str | Path) -> dict:
+    """What a pool's pushes.json says about how it was made, for results.json: its name, simulation
+    version, trial count, the machine that simulated it and, if tracked, the tracker's version,
+    machine and error against the simulator's ground truth (means and worst frame over the pool,
+    and how many trials had a frame more than 10 mm off). None where pushes.json does not say
+    (pools made before d209399 record no machine)."""
+    meta = _pool_meta(Path(directory))
+    out: dict = {
+        "name": Path(directory).name,
+        "sim_version": meta.get("sim_version"),
+        "count": meta.get("count"),
+        "machine": meta.get("machine"),
+    }
+    tracking = meta.get("tracking")
+    if isinstance(tracking, dict):
+        rows = [t.get("tracking") for t in meta.get("trials", []) if isinstance(t, dict)]
+        maxima = [r["pos_err_mm_max"] for r in rows if isinstance(r, dict) and "pos_err_mm_max" in r]
+        out["tracking"] = {
+            "tracker_version": tracking.get("tracker_version"),
+            "machine": tracking.get("machine"),
+            **{key: tracking.get(key) for key in TRACKING_SUMMARY_KEYS},
+            "trials_with_a_frame_over_10mm": sum(1 for m in maxima if m > 10.0) if maxima else None,
+        }
+    return out
+
+
+def other_machine(pool_machine: dict | None, machine: dict) -> bool:
+    """Whether a pool's recorded machine differs from this one in what decides the last bits (CPU
+    model, numpy's SIMD paths, NPY_DISABLE_CPU_FEATURES); False when the pool records none."""
+    if not isinstance(pool_machine, dict):
+        return False
+    keys = ("cpu_model", "numpy_simd_dispatch", "npy_disable_cpu_features")
+    return any(pool_machine.get(k) != machine.get(k) for k in keys)
+
+
+def pool_notes(pool: dict, machine: dict) -> list[str]:
+    """The table's notes on a pool (pool_provenance): made on another machine than `machine`, and
+    a tracked pool's error against the ground truth."""
+    notes = []
+    made = [("simulated", pool.get("machine"))]
+    tracking = pool.get("tracking")
+    if tracking:
+        made.append(("tracked", tracking.get("machine")))
+    for verb, other in made:
+        if other_machine(other, machine):
+            notes.append(
+                f"{pool['name']}: {verb} on another machine ({other.get('cpu_model')}, numpy SIMD "
+                f"{other.get('numpy_simd_dispatch')}): its trials may differ from this machine's in the last bits"
+            )
+    if tracking and all(tracking.get(k) is not None for k in TRACKING_SUMMARY_KEYS):
+        notes.append(
+            f"{pool['name']}: tracked poses against the simulator's ground truth: mean "
+            f"{tracking['pos_err_mm_mean']:.2f} mm, {tracking['rot_err_deg_mean']:.2f} deg; worst frame "
+            f"{tracking['pos_err_mm_max']:.1f} mm, {tracking['rot_err_deg_max']:.1f} deg; "
+            f"{tracking['trials_with_a_frame_over_10mm']} trial(s) with a frame more than 10 mm off"
+        )
+    return notes
+
+
 def find_cached_pool(
     cache: Path, pool: TrialPool, count: int, sim_version: str, tracker: str | None = None
 ) -> Path | None:
