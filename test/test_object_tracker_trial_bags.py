@@ -12,7 +12,7 @@ import pytest
 from object_tracker.edges import prepare_image
 from object_tracker.model import body_symmetries, pose_errors
 from object_tracker.tracker import EdgeTracker
-from object_tracker.trial_tracking import poses_at, read_trial_images, track_images
+from object_tracker.trial_tracking import offline_settings, poses_at, read_trial_images, track_images
 from pushcell_common.rigid_body import pose_vector_to_matrix
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import read_trial, typestore
@@ -171,3 +171,25 @@ def test_the_resting_pose_search_finds_a_flap_whose_upright_flange_is_seen_edge_
         tracker.initializer().silhouette_weight = 0.0
         pos, _ = pose_errors(tracker.initialize(data.rgb(0)).pose, truth, body_symmetries(data.trial.shape))
         assert pos > 50.0
+
+
+@pytest.mark.slow
+def test_after_a_topple_the_track_does_not_settle_on_a_look_alike_pose(tmp_path):
+    # Reality trial 741 of the mixed pool (seed 1): the flap topples at frames 86-89; tracker
+    # version 3 settled on a pose 6 mm and 85 degrees off with edge confidence 0.93-1.00 for the
+    # last 60 frames. The re-check at rest (settle_recheck_deg) finds the lying flap.
+    spec = sample_trial(get_scenario("mixed"), ObjectShape.standard_polyflap(), 1, 741)
+    camera = TableCamera(320, 240)
+    with CellWorld(REALITY) as world:
+        result = simulate_push(world, spec.shape, spec.object_pose, spec.plan, camera)
+    write_push_trial(tmp_path / "trial", spec, result, camera)
+    data = read_trial_images(tmp_path / "trial")
+    truth = pose_vector_to_matrix(poses_at(data.image_stamps_ns, data.trial.object_stamps_ns, data.trial.object_poses))
+    symmetries = body_symmetries(data.trial.shape)
+    late = {}
+    for settle in (10.0, None):
+        tracked = track_images(data, settings=offline_settings(settle_recheck_deg=settle))
+        pos, rot = pose_errors(pose_vector_to_matrix(tracked.poses), truth, symmetries)
+        late[settle] = (pos[100:].max(), rot[100:].max())
+    assert late[10.0][0] < 5.0 and late[10.0][1] < 5.0, late
+    assert late[None][1] > 45.0, late  # without it the look-alike pose stays

@@ -6,4 +6,6 @@
 # at the convergence tolerance). 3: the first pose found is taken upright among the resting poses
 # where an upright one fits about as well (trial_tracking._upright_frame), and the resting-pose search
 # keeps more candidates and ranks them by their silhouettes too (initialization.RestingPoseSearch).
-TRACKER_VERSION = 3
+# 4: `pushcell track` re-checks the pose once the object is at rest after a fast turn
+# (TrackerSettings.settle_recheck_deg).
+TRACKER_VERSION = 4

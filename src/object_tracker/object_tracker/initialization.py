@@ -206,25 +206,33 @@ class RestingPoseSearch:
         if self.tracker is None:
             return chosen[0], cands[0][0]
         radii = (0.05, 0.035, *self.tracker.settings.radii)
-        refined_poses, confidences, ranks = [], [], []
-        for pose in chosen:
-            refined, conf = self.tracker.refine(image, pose, radii=radii, planar_rounds=len(radii))
-            # Look-alike views (a V seen from its convex or concave side) reach similar
-            # confidences: prefer the closer sub-pixel fit too.
-            _, mean = self.tracker.score(image, self.tracker.camera_from_world @ refined, with_residual=True)
-            refined_poses.append(refined)
-            confidences.append(conf)
+        refined = [self.tracker.refine(image, pose, radii=radii, planar_rounds=len(radii)) for pose in chosen]
+        ranks = self.ranks(image, rgb, [p for p, _ in refined], [c for _, c in refined])
+        k = int(np.argmax(ranks))
+        best = (refined[k][0], refined[k][1], ranks[k])
+        return self._disambiguate(image, best[0], best[1], radii)
+
+    def ranks(
+        self, image: EdgeImage, rgb: np.ndarray, poses: list[Array], confidences: list[float] | None = None
+    ) -> Array:
+        """How well each world pose explains the image (higher is better): the tracker's edge
+        confidence, less residual_weight x the mean edge distance in px (look-alike views, a V
+        seen from its convex or concave side, reach similar confidences), plus silhouette_weight x
+        the overlap (intersection over union) of the pose's filled silhouette with everything
+        that is not table (edges alone can fit a flange seen edge-on to the wrong side)."""
+        ranks = []
+        for k, pose in enumerate(poses):
+            camera_from_body = self.tracker.camera_from_world @ pose
+            conf = self.tracker.score(image, camera_from_body) if confidences is None else confidences[k]
+            _, mean = self.tracker.score(image, camera_from_body, with_residual=True)
             ranks.append(conf - self.residual_weight * min(mean, 1.5))
-        if self.silhouette_weight > 0:
-            # Edges alone can fit a flange seen edge-on to the wrong side: the filled silhouette
-            # tells them apart (intersection over union with everything that is not table).
+        ranks = np.array(ranks)
+        if self.silhouette_weight > 0 and len(poses):
             fg = self.foreground(rgb)
-            for k, sil in enumerate(self._silhouettes(np.array(refined_poses), fg.shape)):
+            for k, sil in enumerate(self._silhouettes(np.array(poses), fg.shape)):
                 union = np.count_nonzero(sil | fg)
                 ranks[k] += self.silhouette_weight * (np.count_nonzero(sil & fg) / union if union else 0.0)
-        k = int(np.argmax(ranks))
-        best = (refined_poses[k], confidences[k], ranks[k])
-        return self._disambiguate(image, best[0], best[1], radii)
+        return ranks
 
     def _disambiguate(self, image: EdgeImage, pose: Array, conf: float, radii) -> tuple[Array, float]:
         """Among the object's look-alike poses (body symmetries up to the plate thickness), keep

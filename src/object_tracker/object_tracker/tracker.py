@@ -22,6 +22,12 @@
   `good_confidence` (a track that slid onto a wrong pose after a topple keeps a fair confidence
   and is never "lost"), a re-detection is tried as well and taken when its confidence is higher
   by `recheck_margin`;
+- re-check at rest (`settle_recheck_deg`, off by default): after a turn faster than that (deg
+  per frame: a topple, or a jump of the track), once the object is at rest for `settle_frames`
+  frames, a re-detection is tried and taken when the resting-pose search ranks it higher
+  (initialization.RestingPoseSearch.ranks: edges and silhouette) than the tracked pose; after a
+  topple the track can settle on a look-alike pose with full edge confidence that neither
+  `lost_confidence` nor `recheck_frames` catches;
 - below the table (`max_below_table` m, off by default): a fitted pose whose lowest vertex is
   further below z = 0 scores confidence 0 (the soft table prior lets go beyond 1.5 cm, and a
   single view can fit a toppled polyflap's edges with a pose sunk 15 cm into the table).
@@ -72,6 +78,11 @@ class TrackerSettings:
     recheck_frames: int = 0  # 0 = off
     recheck_margin: float = 0.05
     max_below_table: float | None = None  # m; None = off
+    settle_recheck_deg: float | None = None  # a turn this fast (deg per frame) arms a re-check at rest; None = off
+    settle_rest_deg: float = 3.0  # at rest: turned less than this per frame
+    settle_rest_m: float = 0.002  # and moved less than this
+    settle_frames: int = 3  # for this many frames in a row
+    settle_margin: float = 0.02  # the re-detection's rank must be higher by this
 
 
 class EdgeTracker:
@@ -107,6 +118,8 @@ class EdgeTracker:
         self._previous: Array | None = None
         self._low_frames = 0
         self._fair_frames = 0
+        self._settle_armed = False  # a fast turn was seen: re-check once the object is at rest
+        self._calm_frames = 0
         self.lost = True
         self.confidence = 0.0
         self._initializer = None
@@ -119,6 +132,8 @@ class EdgeTracker:
         self._previous = None
         self._low_frames = 0
         self._fair_frames = 0
+        self._settle_armed = False
+        self._calm_frames = 0
         self.lost = False
 
     def reset(self) -> None:
@@ -209,8 +224,41 @@ class EdgeTracker:
             found = self._recheck(rgb, best_pose, best_conf)
             if found is not None:
                 return found
+        settled = self._settled_recheck(rgb, best_pose)
+        if settled is not None:
+            return settled
         self._previous, self.pose = self.pose, best_pose
         return TrackResult(best_pose.copy(), best_conf, False)
+
+    def _settled_recheck(self, rgb: np.ndarray, pose: Array) -> TrackResult | None:
+        """The re-check at rest (settings.settle_recheck_deg, module docstring): a re-detection
+        around pose when the object has turned enough and stopped; its result when ranked higher."""
+        s = self.settings
+        if s.settle_recheck_deg is None:
+            return None
+        step = _rotation_distance(self.pose, pose)
+        if step > np.radians(s.settle_recheck_deg):
+            self._settle_armed, self._calm_frames = True, 0
+            return None
+        if not self._settle_armed:
+            return None
+        calm = step < np.radians(s.settle_rest_deg) and np.linalg.norm(pose[:3, 3] - self.pose[:3, 3]) < s.settle_rest_m
+        self._calm_frames = self._calm_frames + 1 if calm else 0
+        if self._calm_frames < s.settle_frames:
+            return None
+        self._settle_armed, self._calm_frames = False, 0
+        image = prepare_image(rgb)
+        search = self.initializer()
+        found = search.search(image, rgb, near=pose[:3, 3])
+        if found is None:
+            return None
+        candidate = min((found[0] @ sym for sym in self.symmetries), key=lambda p: _rotation_distance(p, pose))
+        found_rank, tracked_rank = search.ranks(image, rgb, [candidate, pose])
+        if found_rank < tracked_rank + s.settle_margin:
+            return None
+        self.set_pose(candidate)
+        self.confidence = found[1]
+        return TrackResult(candidate.copy(), found[1], False, redetected=True)
 
     def _recheck(self, rgb: np.ndarray, pose: Array, conf: float) -> TrackResult | None:
         """A re-detection around pose; its result when more confident by recheck_margin, else None."""

@@ -18,8 +18,11 @@ Per bag, the EdgeTracker runs over the images in stamp order:
   better); frames before the first found pose take that first pose (the object rests during the
   first second of every push);
 - the tracked pose at every finger stamp is the one of the latest image at or before it;
-- settings (`offline_settings`): the tracker's defaults plus two guards that are off in the live
-  node: a pose sunk more than 1 cm into the table scores 0 (max_below_table; at 320x240 a toppled
+- settings (`offline_settings`): the tracker's defaults plus three guards that are off in the live
+  node: after a turn faster than 10 degrees a frame, once the object is at rest, a re-detection is
+  tried and taken when ranked higher (settle_recheck_deg; reality trial 741 of the mixed pool settled after
+  a topple on a look-alike pose with full edge confidence, 6 mm and 85 degrees off for 60
+  frames); a pose sunk more than 1 cm into the table scores 0 (max_below_table; at 320x240 a toppled
   polyflap's edges were fitted 17 cm under the table in one of 10 trials, 143 mm mean error, and
   the track never recovered), and after 5 frames in a row below the good confidence a
   re-detection is tried (recheck_frames). Offline, the cost of a re-detection is no dropped frame.
@@ -76,9 +79,13 @@ DROPPED_TOPICS = (IMAGE_TOPIC, CAMERA_INFO_TOPIC)
 INIT_MODES = ("image", "truth")
 
 
-def offline_settings(recheck_frames: int = 5, max_below_table: float | None = 0.01) -> TrackerSettings:
+def offline_settings(
+    recheck_frames: int = 5, max_below_table: float | None = 0.01, settle_recheck_deg: float | None = 10.0
+) -> TrackerSettings:
     """The tracker settings of `pushcell track` (module docstring)."""
-    return TrackerSettings(recheck_frames=recheck_frames, max_below_table=max_below_table)
+    return TrackerSettings(
+        recheck_frames=recheck_frames, max_below_table=max_below_table, settle_recheck_deg=settle_recheck_deg
+    )
 
 
 METADATA_NAME = "pushes.json"
