@@ -86,6 +86,7 @@ def test_rendered_pushes_are_tracked_into_valid_trial_bags_close_to_ground_truth
         assert np.mean(plain) < 2.0
         row = meta["trials"][i]["tracking"]
         assert row["pos_err_mm_mean"] == pytest.approx(pos.mean()) and row["frames"] == 46
+        assert 0.0 < row["confidence_min"] <= row["confidence_mean"] and row["redetections"] >= 0
     size = {d: sum(f.stat().st_size for f in (d / trial_name(0)).iterdir()) for d in (images, tracked)}
     assert size[tracked] < size[images], size  # the images are gone
     # Same output for one or two worker processes.
@@ -186,10 +187,13 @@ def test_after_a_topple_the_track_does_not_settle_on_a_look_alike_pose(tmp_path)
     data = read_trial_images(tmp_path / "trial")
     truth = pose_vector_to_matrix(poses_at(data.image_stamps_ns, data.trial.object_stamps_ns, data.trial.object_poses))
     symmetries = body_symmetries(data.trial.shape)
-    late = {}
+    late, redetected = {}, {}
     for settle in (10.0, None):
         tracked = track_images(data, settings=offline_settings(settle_recheck_deg=settle))
         pos, rot = pose_errors(pose_vector_to_matrix(tracked.poses), truth, symmetries)
         late[settle] = (pos[100:].max(), rot[100:].max())
+        redetected[settle] = np.nonzero(tracked.redetected)[0]
     assert late[10.0][0] < 5.0 and late[10.0][1] < 5.0, late
     assert late[None][1] > 45.0, late  # without it the look-alike pose stays
+    # The re-detection is recorded (what a real cell can see of a doubtful track), after the fall.
+    assert len(redetected[10.0]) >= 1 and 86 < redetected[10.0][-1] < 100, redetected

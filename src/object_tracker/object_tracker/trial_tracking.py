@@ -33,7 +33,9 @@ truth moved to /object/true_pose, the tracker's confidence per image on /object/
 (/sim/object_pose, /camera/pose, ...). The directory's pushes.json (if any) is copied with a
 "tracking" section: the tracker settings, the initialisation mode and the measured error of the
 tracked poses against the ground truth (mean/max position mm, rotation deg; minimised over the
-body symmetries as in `pushcell bench tracker`, and without them), per trial and overall.
+body symmetries as in `pushcell bench tracker`, and without them), per trial and overall; and
+per trial what a real cell can see of a doubtful track without ground truth: the lowest
+confidence and the number of re-detections (trials_redetected overall).
 """
 
 from __future__ import annotations
@@ -190,7 +192,8 @@ def read_trial_images(path: str | os.PathLike) -> TrialImages:
 
 @dataclass
 class TrackedImages:
-    """Tracker output per image: poses (N, 7, held while lost), confidence, lost flags."""
+    """Tracker output per image: poses (N, 7, held while lost), confidence, lost flags, and the
+    frames where the track was re-detected (after a loss, a re-check or a re-check at rest)."""
 
     poses: Array
     confidences: Array
@@ -198,6 +201,7 @@ class TrackedImages:
     init_confidence: float
     first_found: int
     cpu_s: float
+    redetected: Array | None = None
 
 
 def track_images(data: TrialImages, init: str = "image", settings: TrackerSettings | None = None) -> TrackedImages:
@@ -209,6 +213,7 @@ def track_images(data: TrialImages, init: str = "image", settings: TrackerSettin
     poses: list[Array | None] = [None] * n
     conf = np.zeros(n)
     lost = np.ones(n, dtype=bool)
+    redetected = np.zeros(n, dtype=bool)
     start = time.process_time()
     init_conf = 0.0
     for k in range(n):
@@ -226,6 +231,7 @@ def track_images(data: TrialImages, init: str = "image", settings: TrackerSettin
         if init == "image" and not any(p is not None for p in poses[:k]) and result.pose is not None:
             result = _upright_frame(tracker, rgb, result)
         conf[k] = result.confidence
+        redetected[k] = k > 0 and result.redetected
         if result.pose is not None and not result.lost:
             poses[k] = result.pose
             lost[k] = False
@@ -239,7 +245,7 @@ def track_images(data: TrialImages, init: str = "image", settings: TrackerSettin
         if poses[k] is not None:
             held = poses[k]
         out[k] = matrix_to_pose_vector(held)
-    return TrackedImages(out, conf, lost, init_conf, found[0], cpu)
+    return TrackedImages(out, conf, lost, init_conf, found[0], cpu, redetected)
 
 
 def _upright_frame(tracker: EdgeTracker, rgb: np.ndarray, found: TrackResult, margin: float = 0.1) -> TrackResult:
@@ -348,6 +354,9 @@ def track_trial_bag(
         "first_found_frame": tracked.first_found,
         "init_confidence": tracked.init_confidence,
         "confidence_mean": float(tracked.confidences.mean()),
+        # What a real cell can see of a doubtful track without ground truth:
+        "confidence_min": float(tracked.confidences[tracked.first_found :].min()),
+        "redetections": int(tracked.redetected.sum()),
         **tracking_errors(object_poses, truth, body_symmetries(trial.shape)),
         "track_cpu_s": tracked.cpu_s,
         "wall_s": time.perf_counter() - wall,
@@ -426,6 +435,7 @@ def track_directory(
         "rot_err_deg_max": float(np.max([r["rot_err_deg_max"] for r in rows])),
         "rot_err_deg_mean_without_symmetry": float(np.mean([r["rot_err_deg_mean_without_symmetry"] for r in rows])),
         "frames_lost_pct": 100.0 * sum(r["frames_lost"] for r in rows) / max(1, sum(r["frames"] for r in rows)),
+        "trials_redetected": sum(1 for r in rows if r["redetections"]),
         "track_cpu_s_per_trial": float(np.mean([r["track_cpu_s"] for r in rows])),
         "wall_s": wall,
         "jobs": jobs,

@@ -124,8 +124,8 @@ def pool_provenance(directory: str | Path) -> dict:
     """What a pool's pushes.json says about how it was made, for results.json: its name, simulation
     version, trial count, the machine that simulated it and, if tracked, the tracker's version,
     machine and error against the simulator's ground truth (means and worst frame over the pool,
-    and how many trials had a frame more than 10 mm off). None where pushes.json does not say
-    (pools made before d209399 record no machine)."""
+    and how many trials had a frame more than 10 mm off), and how many trials it re-detected. None
+    where pushes.json does not say (pools made before d209399 record no machine)."""
     meta = _pool_meta(Path(directory))
     out: dict = {
         "name": Path(directory).name,
@@ -142,6 +142,7 @@ def pool_provenance(directory: str | Path) -> dict:
             "machine": tracking.get("machine"),
             **{key: tracking.get(key) for key in TRACKING_SUMMARY_KEYS},
             "trials_with_a_frame_over_10mm": sum(1 for m in maxima if m > 10.0) if maxima else None,
+            "trials_redetected": tracking.get("trials_redetected"),  # what a cell sees without ground truth
         }
     return out
 
