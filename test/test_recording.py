@@ -43,8 +43,14 @@ def test_replay_into_record_keeps_every_message(tmp_path, ros_env):
     out = tmp_path / "copy"
     recorder = start_recorder(out, ["/finger/pose", "/object/pose", "/object/shape"], ros_env)
     time.sleep(1.0)
+    # The recorder subscribes once it has discovered a topic's publisher, so the replay waits for the
+    # subscriptions to match; 2 s (the default) was once too short (the first 32 messages lost).
     replay = subprocess.run(
-        [*PUSHCELL, "replay", str(EXAMPLE), "--rate", "5"], env=ros_env, capture_output=True, text=True, timeout=120
+        [*PUSHCELL, "replay", str(EXAMPLE), "--rate", "5", "--wait", "20"],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert replay.returncode == 0, replay.stderr
     time.sleep(1.0)
