@@ -144,7 +144,7 @@ class RestingPoseSearch:
         """(IoU, world pose) candidates, best first; upright_only: of the resting poses with the
         body z axis up only."""
         scored: list[tuple[float, Array]] = []
-        rests = [(r, c) for r, c in zip(self.rest_poses, self.rest_com) if not upright_only or _is_upright(r)]
+        rests = [(r, c) for r, c in zip(self.rest_poses, self.rest_com) if not upright_only or is_upright(r)]
         for blob_mask in self.blobs(rgb):
             ys, xs = np.nonzero(blob_mask)
             centroid = np.array([xs.mean(), ys.mean()])
@@ -222,9 +222,9 @@ class RestingPoseSearch:
         that is not table (edges alone can fit a flange seen edge-on to the wrong side)."""
         ranks = []
         for k, pose in enumerate(poses):
-            camera_from_body = self.tracker.camera_from_world @ pose
-            conf = self.tracker.score(image, camera_from_body) if confidences is None else confidences[k]
-            _, mean = self.tracker.score(image, camera_from_body, with_residual=True)
+            conf, mean = self.tracker.score(image, self.tracker.camera_from_world @ pose, with_residual=True)
+            if confidences is not None:
+                conf = confidences[k]  # the refinement's own, as the search always ranked them
             ranks.append(conf - self.residual_weight * min(mean, 1.5))
         ranks = np.array(ranks)
         if self.silhouette_weight > 0 and len(poses):
@@ -253,7 +253,7 @@ class RestingPoseSearch:
         return options[0][2], options[0][3]
 
 
-def _is_upright(world_from_body: Array, tolerance: float = math.radians(10)) -> bool:
+def is_upright(world_from_body: Array, tolerance: float = math.radians(10)) -> bool:
     """Whether the body z axis points up, within tolerance."""
     return bool(world_from_body[2, 2] >= math.cos(tolerance))
 

@@ -252,7 +252,7 @@ class EdgeTracker:
         found = search.search(image, rgb, near=pose[:3, 3])
         if found is None:
             return None
-        candidate = min((found[0] @ sym for sym in self.symmetries), key=lambda p: _rotation_distance(p, pose))
+        candidate = self._nearest_look_alike(found[0], pose)
         found_rank, tracked_rank = search.ranks(image, rgb, [candidate, pose])
         if found_rank < tracked_rank + s.settle_margin:
             return None
@@ -260,14 +260,18 @@ class EdgeTracker:
         self.confidence = found[1]
         return TrackResult(candidate.copy(), found[1], False, redetected=True)
 
+    def _nearest_look_alike(self, found: Array, pose: Array) -> Array:
+        """Of a re-detected pose's look-alike views (body symmetries), the one nearest the tracked
+        pose, to continue from."""
+        return min((found @ sym for sym in self.symmetries), key=lambda p: _rotation_distance(p, pose))
+
     def _recheck(self, rgb: np.ndarray, pose: Array, conf: float) -> TrackResult | None:
         """A re-detection around pose; its result when more confident by recheck_margin, else None."""
         image = prepare_image(rgb)
         found = self.initializer().search(image, rgb, near=pose[:3, 3])
         if found is None or found[1] < conf + self.settings.recheck_margin:
             return None
-        # Of the look-alike views, continue with the one nearest the current pose.
-        candidate = min((found[0] @ s for s in self.symmetries), key=lambda p: _rotation_distance(p, pose))
+        candidate = self._nearest_look_alike(found[0], pose)
         candidate, new_conf = self._refine_on_table(image, candidate)
         if new_conf < conf + self.settings.recheck_margin:
             return None

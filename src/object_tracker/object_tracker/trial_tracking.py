@@ -54,6 +54,7 @@ import numpy as np
 from object_tracker import TRACKER_VERSION
 from object_tracker.edges import prepare_image
 from object_tracker.images import ImageError, image_to_rgb
+from object_tracker.initialization import is_upright
 from object_tracker.model import Camera, body_symmetries, pose_errors
 from object_tracker.tracker import EdgeTracker, TrackerSettings, TrackResult
 from pushcell_common.machine import machine_description
@@ -201,7 +202,7 @@ class TrackedImages:
     init_confidence: float
     first_found: int
     cpu_s: float
-    redetected: Array | None = None
+    redetected: Array
 
 
 def track_images(data: TrialImages, init: str = "image", settings: TrackerSettings | None = None) -> TrackedImages:
@@ -267,7 +268,7 @@ def _upright_frame(tracker: EdgeTracker, rgb: np.ndarray, found: TrackResult, ma
         alternative, moved = tracker.initialize(rgb, upright), True
         if alternative.pose is not None and alternative.confidence >= found.confidence - margin:
             best = alternative
-    if best.pose[2, 2] < np.cos(np.radians(10.0)):
+    if not is_upright(best.pose):
         searched = tracker.initializer().search(prepare_image(rgb), rgb, upright_only=True)
         if searched is not None and searched[1] >= found.confidence - margin:
             alternative, moved = tracker.initialize(rgb, searched[0]), True
