@@ -42,7 +42,15 @@ import numpy as np
 
 from object_tracker.edges import EdgeImage, TablePrior, fit_pose, prepare_image, project_samples, search_edges
 from object_tracker.model import Camera, EdgeModel, body_symmetries
-from pushcell_common.rigid_body import Array, adjoint, make_transform, se3_exp, se3_log, transform_inverse
+from pushcell_common.rigid_body import (
+    Array,
+    adjoint,
+    make_transform,
+    rotation_angle,
+    se3_exp,
+    se3_log,
+    transform_inverse,
+)
 from pushcell_common.shapes import ObjectShape
 
 PriorFunction = Callable[[Array, float], Array]
@@ -327,9 +335,7 @@ class EdgeTracker:
         if conf < self.settings.good_confidence:
             return TrackResult(None, conf, True)
         if self.pose is not None:
-            # Of the views that look alike (body symmetries), continue with the one nearest the
-            # last tracked pose.
-            pose = min((pose @ s for s in self.symmetries), key=lambda p: _rotation_distance(p, self.pose))
+            pose = self._nearest_look_alike(pose, self.pose)
             pose, conf = self.refine(image, pose)
             if conf < self.settings.good_confidence:
                 return TrackResult(None, conf, True)
@@ -400,5 +406,5 @@ class EdgeTracker:
 
 
 def _rotation_distance(a: Array, b: Array) -> float:
-    c = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    """Angle (rad) of the rotation between two poses' orientations."""
+    return float(rotation_angle(a[:3, :3].T @ b[:3, :3]))
