@@ -436,7 +436,7 @@ class PoEPredictor:
     shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
-    touch_tolerance (m, Sec. 5.2.1); seed.
+    touch_tolerance (m, Sec. 5.2.1; representation.TOUCH_TOLERANCE, 0.5 mm since session 28); seed.
     """
 
     method: ClassVar[str] = "poe"

@@ -30,7 +30,13 @@ Array = np.ndarray
 FINGER_SPHERE_RADIUS = 0.015  # m, sphere tip whose centre is frame A
 FINGER_ROD_LENGTH = 0.10  # m, rod from the sphere centre along +z of A towards the wrist
 FINGER_ROD_RADIUS = 0.006  # m
-TOUCH_TOLERANCE = 0.003  # m, finger surface closer than this to the object counts as touching
+# m, finger surface closer than this to the object counts as touching (Sec. 5.2.1: the object
+# rests until the finger touches it). The contact phase of training and of a rollout start here,
+# for every learned method. 0.5 mm (was 3 mm) chosen in session 28 on the tuning pools
+# (scripts/tuning_study.py; poe, paired per push against 3 mm): Exps. 1-7 -0.003 / -0.032 /
+# -0.010 / +0.002 / -0.003 / -0.017 / -0.007; 1.5 and 1 mm gained less, 0.25 mm and 0 lost in
+# Exps. 1 and 5 (results/README.md, session 28).
+TOUCH_TOLERANCE = 0.0005
 REST_TRANSLATION = 1e-4  # m per step, below this (and REST_ROTATION) the object counts as at rest
 REST_ROTATION = 1e-3  # rad per step
 WORLD_UP = np.array([0.0, 0.0, 1.0])

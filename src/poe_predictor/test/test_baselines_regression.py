@@ -71,10 +71,13 @@ def test_held_out_pushes_are_predicted_within_bound(method, fitted, pushes):
 
 
 def test_lwpr_improves_with_more_pushes(pushes):
+    # Against the mean over the ten disjoint pairs of training pushes: one pair alone may happen
+    # to match the four test pushes (LWPR's few receptive fields vary a lot between pairs).
     train, test = pushes
-    few = evaluate_predictor(LWPRPredictor().fit(train[:2]), test)
+    few = [evaluate_predictor(LWPRPredictor().fit(train[i : i + 2]), test) for i in range(0, len(train), 2)]
     many = evaluate_predictor(LWPRPredictor().fit(train), test)
-    assert many["E_f"] < few["E_f"]
+    assert many["E_av"] < np.mean([f["E_av"] for f in few])
+    assert many["E_f"] < np.mean([f["E_f"] for f in few])
 
 
 @pytest.mark.parametrize("method", ["knn", "lwpr"])

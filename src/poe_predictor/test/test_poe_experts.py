@@ -299,7 +299,10 @@ def test_local_frames_at_closest_points():
     assert np.allclose(rel[:3, 3], [0.0, 0.0, 0.01])
     # Touch detection (Sec. 5.2.1).
     assert not rep.touching_next(shape, a1, b)
-    assert rep.touching_next(shape, rb.make_transform(np.eye(3), [0.0, -0.066, 0.05]), b)
+    near = rb.make_transform(np.eye(3), [0.0, -0.05 - 0.015 - 0.0003, 0.05])  # 0.3 mm gap
+    assert rep.touching_next(shape, near, b)
+    assert not rep.touching_next(shape, rb.make_transform(np.eye(3), [0.0, -0.066, 0.05]), b)  # 1 mm
+    assert rep.touching_next(shape, rb.make_transform(np.eye(3), [0.0, -0.066, 0.05]), b, tolerance=0.003)
 
 
 def test_product_rejects_a_motion_one_expert_forbids():
