@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pushcell_common.katana import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS
 from pushcell_common.rigid_body import (
     Array,
     euler_to_matrix,
@@ -31,9 +32,6 @@ from pushcell_common.shapes import ObjectShape
 OBJECT_RGBA = (0.85, 0.45, 0.15, 1.0)
 TABLE_RGBA = (0.55, 0.55, 0.52, 1.0)
 FINGER_RGBA = (0.25, 0.25, 0.28, 1.0)
-FINGER_SPHERE_RADIUS = 0.015
-FINGER_ROD_RADIUS = 0.006
-FINGER_ROD_LENGTH = 0.10
 DEFAULT_EYE = (0.30, 0.78, 0.42)
 DEFAULT_TARGET = (-0.02, 0.37, 0.03)
 

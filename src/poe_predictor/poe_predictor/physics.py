@@ -83,6 +83,7 @@ from poe_predictor.prediction import (
 )
 from poe_predictor.product_of_experts import conditioned_product, moved_pose, negative_log_product_density
 from poe_predictor.reductions import sum8
+from pushcell_common import katana
 from pushcell_common import rigid_body as rb
 from pushcell_common.rigid_body_compiled import se3_exp_into
 from pushcell_common.shapes import ObjectShape
@@ -143,9 +144,9 @@ class SimplifiedPhysics:
         self.com_frame = rb.make_transform(np.eye(3), self.com)
         self.com_frame_inv = rb.transform_inverse(self.com_frame)
         rod = np.zeros((ROD_SAMPLES + 1, 3))
-        rod[1:, 2] = np.linspace(rep.FINGER_SPHERE_RADIUS, rep.FINGER_ROD_LENGTH, ROD_SAMPLES)
+        rod[1:, 2] = np.linspace(katana.FINGER_SPHERE_RADIUS, katana.FINGER_ROD_LENGTH, ROD_SAMPLES)
         self.finger_points = rod  # in A: sphere centre, then points on the rod axis
-        self.finger_radii = np.array([rep.FINGER_SPHERE_RADIUS] + [rep.FINGER_ROD_RADIUS] * ROD_SAMPLES)
+        self.finger_radii = np.array([katana.FINGER_SPHERE_RADIUS] + [katana.FINGER_ROD_RADIUS] * ROD_SAMPLES)
 
     def body_motions(self, com_twists: Array) -> Array:
         """Body motions T^{B_t,B_t+1} (P,4,4) from twists about the centre of mass in body axes (P,6):

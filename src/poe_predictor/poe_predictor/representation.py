@@ -22,14 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from pushcell_common import rigid_body as rb
+from pushcell_common.katana import FINGER_SPHERE_RADIUS  # the finger's sphere tip, its centre frame A
 from pushcell_common.shapes import ObjectShape
 from pushcell_common.trial_bag import Trial
 
 Array = np.ndarray
 
-FINGER_SPHERE_RADIUS = 0.015  # m, sphere tip whose centre is frame A
-FINGER_ROD_LENGTH = 0.10  # m, rod from the sphere centre along +z of A towards the wrist
-FINGER_ROD_RADIUS = 0.006  # m
 # m, finger surface closer than this to the object counts as touching (Sec. 5.2.1: the object
 # rests until the finger touches it). The contact phase of training and of a rollout start here,
 # for every learned method. 0.5 mm (was 3 mm) chosen in session 28 on the tuning pools

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from pushcell_common.katana import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS
 from pushcell_common.machine import machine_description
 from pushcell_common.rigid_body import (
     Array,
@@ -37,7 +38,7 @@ from pushcell_common.trial_bag import ExtraTopic, Trial, pose_stamped, typestore
 from sim_bridge.camera import CAMERA_INFO_TOPIC, CAMERA_POSE_TOPIC, IMAGE_TOPIC, TableCamera, camera_topics
 from sim_bridge.physics import NOMINAL, SIM_VERSION, PhysicsSettings, physics_preset
 from sim_bridge.scenarios import Scenario, get_scenario, vary_shape
-from sim_bridge.world import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS, CellWorld
+from sim_bridge.world import CellWorld
 
 START_STAMP_NS = 1_700_000_000_000_000_000
 TABLE_CLEARANCE = 0.003  # m between the finger sphere and the table

@@ -29,6 +29,7 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
+from pushcell_common.katana import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS
 from pushcell_common.rigid_body import (
     Array,
     make_transform,
@@ -42,9 +43,6 @@ from sim_bridge.physics import NOMINAL, PhysicsSettings
 
 JOINT_NAMES = tuple(f"katana_joint{i}" for i in range(1, 6))
 FINGER_LINK = "finger_tip"
-FINGER_ROD_LENGTH = 0.10
-FINGER_ROD_RADIUS = 0.006
-FINGER_SPHERE_RADIUS = 0.015
 FINGER_MASS = 0.05
 TABLE_HALF_EXTENTS = (0.6, 0.6, 0.02)
 TABLE_CENTER = (0.0, 0.3, -0.02)
