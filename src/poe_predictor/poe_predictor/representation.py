@@ -32,8 +32,9 @@ Array = np.ndarray
 # rests until the finger touches it). The contact phase of training and of a rollout start here,
 # for every learned method. 0.5 mm (was 3 mm) chosen in session 28 on the tuning pools
 # (scripts/tuning_study.py; poe, paired per push against 3 mm): Exps. 1-7 -0.003 / -0.032 /
-# -0.010 / +0.002 / -0.003 / -0.017 / -0.007; 1.5 and 1 mm gained less, 0.25 mm and 0 lost in
-# Exps. 1 and 5 (results/README.md, session 28).
+# -0.010 / +0.002 / -0.003 / -0.017 / -0.007; 1.5 and 1 mm gained less; 0.25 mm and 0 gained more
+# in Exps. 2 and 6 but were worse in Exp. 1 (within its noise) and, at 0.25 mm, in Exp. 5
+# (results/README.md, session 28).
 TOUCH_TOLERANCE = 0.0005
 REST_TRANSLATION = 1e-4  # m per step, below this (and REST_ROTATION) the object counts as at rest
 REST_ROTATION = 1e-3  # rad per step
