@@ -33,6 +33,7 @@ import numpy as np
 from joblib import Parallel, delayed
 
 from poe_predictor.experiments.definitions import EXPERIMENTS, TrialPool
+from poe_predictor.experiments.runner import predict_trials
 from poe_predictor.experiments.trials import ensure_pool, load_pool
 from poe_predictor.methods import make_predictor, predictor_class
 from poe_predictor.metrics import evaluate_predictions
@@ -82,11 +83,7 @@ def score_trials(method: str, params: dict[str, Any], train: list, test: list, a
     test trials' pushes."""
     start = time.perf_counter()
     predictor = make_predictor(method, **params).fit(train)
-    pushes = [(t.shape, t.object_poses[0], t.finger_stamps_ns, t.finger_poses) for t in test]
-    if hasattr(predictor, "predict_many"):
-        predictions = predictor.predict_many(pushes, allow_other_kind=allow_other_kind)
-    else:
-        predictions = [predictor.predict(*p, allow_other_kind=allow_other_kind) for p in pushes]
+    predictions = predict_trials(predictor, test, allow_other_kind)
     evaluation = evaluate_predictions(test, [p.object_poses for p in predictions])
     per_push = [t["E_av"] for t in evaluation["per_trial"]]
     return per_push, evaluation["E_f"], time.perf_counter() - start

@@ -294,12 +294,12 @@ def run_unit(unit: Unit) -> dict[str, Any]:
             predictor, result["model_reused"] = fitted_predictor(unit, variant, train_pool)
         result["fit_s"] = time.perf_counter() - start
         start = time.perf_counter()
-        predictions = _predictions_side_by_side(predictor, test, unit.allow_other_kind)
+        predictions = None if predictor is None else predict_trials(predictor, test, unit.allow_other_kind)
         for k, (index, trial) in enumerate(zip(unit.test_idx, test)):
             if predictions is not None:
                 predicted = np.asarray(predictions[k].object_poses, dtype=float)
                 finger_gap = None
-            elif predictor is None:
+            else:
                 replay = train_pool[index]
                 if len(replay.object_poses) != len(trial.object_poses):
                     raise ValueError(
@@ -308,16 +308,6 @@ def run_unit(unit: Unit) -> dict[str, Any]:
                     )
                 predicted = np.asarray(replay.object_poses, dtype=float)
                 finger_gap = float(np.abs(replay.finger_poses[:, :3] - trial.finger_poses[:, :3]).max())
-            else:
-                prediction = predictor.predict(
-                    trial.shape,
-                    trial.object_poses[0],
-                    trial.finger_stamps_ns,
-                    trial.finger_poses,
-                    allow_other_kind=unit.allow_other_kind,
-                )
-                predicted = np.asarray(prediction.object_poses, dtype=float)
-                finger_gap = None
             errs = trajectory_errors(trial.object_poses, predicted, trial.shape, num_points=unit.num_points, seed=0)
             row = {
                 "name": trial.name,
@@ -345,13 +335,14 @@ def run_unit(unit: Unit) -> dict[str, Any]:
     return result
 
 
-def _predictions_side_by_side(predictor: Any, test: list, allow_other_kind: bool) -> list | None:
-    """The test trials' predictions from the predictor's predict_many (the rollouts side by side,
-    each the same as predict's: lockstep module), None for a predictor without it."""
-    if predictor is None or not hasattr(predictor, "predict_many"):
-        return None
+def predict_trials(predictor: Any, test: list, allow_other_kind: bool = False) -> list:
+    """The test trials' predictions, open loop from each one's initial pose, shape and finger
+    trajectory: by the predictor's predict_many where it has one (the rollouts side by side, each
+    the same as predict's: lockstep module), else by predict, trial by trial."""
     pushes = [(t.shape, t.object_poses[0], t.finger_stamps_ns, t.finger_poses) for t in test]
-    return predictor.predict_many(pushes, allow_other_kind=allow_other_kind)
+    if hasattr(predictor, "predict_many"):
+        return predictor.predict_many(pushes, allow_other_kind=allow_other_kind)
+    return [predictor.predict(*push, allow_other_kind=allow_other_kind) for push in pushes]
 
 
 def _where() -> str:
