@@ -51,7 +51,7 @@ from pushcell_common.rigid_body import (
     se3_log,
     transform_inverse,
 )
-from pushcell_common.shapes import ObjectShape
+from pushcell_common.shapes import ObjectShape, nearest_resting_orientation
 
 PriorFunction = Callable[[Array, float], Array]
 
@@ -291,16 +291,7 @@ class EdgeTracker:
         """The nearest stable resting pose on the table (same yaw and centre-of-mass x, y) when
         the pose is within resting_snap_deg of it, else None."""
         rot = world_from_body[:3, :3]
-        best = None
-        for rest in self._rest_poses:
-            m = rot @ rest[:3, :3].T
-            yaw = np.arctan2(m[1, 0] - m[0, 1], m[0, 0] + m[1, 1])
-            c, s_ = np.cos(yaw), np.sin(yaw)
-            rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-            candidate = rz @ rest[:3, :3]
-            tilt = _rotation_distance(make_transform(candidate, np.zeros(3)), world_from_body)
-            if best is None or tilt < best[0]:
-                best = (tilt, candidate, rest[2, 3])
+        best = nearest_resting_orientation(rot, self._rest_poses) if self._rest_poses else None
         if best is None or np.degrees(best[0]) > self.settings.resting_snap_deg:
             return None
         _, candidate, height = best

@@ -436,7 +436,15 @@ class PoEPredictor:
     shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
-    touch_tolerance (m, Sec. 5.2.1; representation.TOUCH_TOLERANCE, 0.5 mm since session 28); seed.
+    touch_tolerance (m, Sec. 5.2.1; representation.TOUCH_TOLERANCE, 0.5 mm since session 28);
+    release_gap (m, None: off): a rollout step that leaves the object more than this from the
+    finger and tipped off its resting poses lets it fall onto the resting pose gravity turns it
+    to (representation.settled_when_released; not in the thesis: the learned densities left
+    flaps hanging tipped after the finger had slipped past them, and those pushes, which end
+    within the metric's 1 cm floor of their start, were most of Exp. 2's E_av). 1 cm chosen in
+    session 29 on the tuning pools (poe, paired per push against off, Exps. 1-7: +0.0001 /
+    -0.0976 / -0.0111 / -0.0344 / -0.0034 / +0.0075 +- 0.0154 / +0.0016 +- 0.0009; 5 mm gained
+    more in Exps. 3-4 but lost 0.054 in Exp. 6, 2 cm gained less; results/README.md); seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -468,6 +476,7 @@ class PoEPredictor:
         max_samples: int | None = None,
         shape_max_samples: int | None = 20000,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
+        release_gap: float | None = 0.01,
         seed: int = 0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
@@ -495,6 +504,7 @@ class PoEPredictor:
         self.max_samples = max_samples
         self.shape_max_samples = shape_max_samples
         self.touch_tolerance = touch_tolerance
+        self.release_gap = release_gap
         self.seed = seed
 
     # scikit-learn conventions.
@@ -525,6 +535,7 @@ class PoEPredictor:
         "max_samples",
         "shape_max_samples",
         "touch_tolerance",
+        "release_gap",
         "seed",
     )
 
@@ -804,6 +815,7 @@ class PoEPredictor:
         branches: list[tuple[float, int, Array]] = []
         in_contact = t0 > 0  # a branch starts inside the contact phase
         b = b0
+        rest_poses = None  # the shape's stable resting poses, when release_gap needs them
         for t in range(t0, len(a) - 1):
             if not in_contact:
                 in_contact = bool(rep.touching_next(shape, a[t + 1], b, self.touch_tolerance))
@@ -821,7 +833,12 @@ class PoEPredictor:
                 alt_xi, alt_logp = max(alternatives, key=lambda m: m[1])
                 weight = float(1.0 / (1.0 + np.exp(min(logp - alt_logp, 700.0))))
                 branches.append((weight, t, alt_xi))
-            b = _moved_by_twist(b, np.ascontiguousarray(xi, dtype=float))
+            moved = _moved_by_twist(b, np.ascontiguousarray(xi, dtype=float))
+            if self.release_gap is not None:
+                if rest_poses is None:
+                    rest_poses = shape.stable_resting_poses()
+                moved = rep.settled_when_released(shape, moved, a[t + 1], rest_poses, self.release_gap)
+            b = moved
             poses.append(b)
             logs.append(logp)
         return np.stack(poses), logs, branches
@@ -847,10 +864,15 @@ class PoEPredictor:
     def from_state(cls, arrays: dict[str, Array], meta: dict) -> PoEPredictor:
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
-        # Files written before local_inputs, linear_correction_neighbours and
-        # linear_correction_motion existed hold the thesis' local expert, an uncorrected global
-        # expert and a correction of the full motion.
-        before = {"local_inputs": "patch", "linear_correction_neighbours": 0, "linear_correction_motion": "full"}
+        # Files written before local_inputs, linear_correction_neighbours,
+        # linear_correction_motion and release_gap existed hold the thesis' local expert, an
+        # uncorrected global expert, a correction of the full motion and no settling.
+        before = {
+            "local_inputs": "patch",
+            "linear_correction_neighbours": 0,
+            "linear_correction_motion": "full",
+            "release_gap": None,
+        }
         predictor = cls(**{**before, **meta.get("hyper_parameters", {})})
         predictor.shape_kind_ = str(meta["shape_kind"])
         predictor.experts_ = predictor._make_experts()

@@ -23,7 +23,7 @@ import numpy as np
 
 from pushcell_common import rigid_body as rb
 from pushcell_common.katana import FINGER_SPHERE_RADIUS  # the finger's sphere tip, its centre frame A
-from pushcell_common.shapes import ObjectShape
+from pushcell_common.shapes import ObjectShape, nearest_resting_orientation
 from pushcell_common.trial_bag import Trial
 
 Array = np.ndarray
@@ -38,6 +38,7 @@ Array = np.ndarray
 TOUCH_TOLERANCE = 0.0005
 REST_TRANSLATION = 1e-4  # m per step, below this (and REST_ROTATION) the object counts as at rest
 REST_ROTATION = 1e-3  # rad per step
+SETTLE_ANGLE = np.radians(2.0)  # a released object further than this from resting falls (settled_when_released)
 WORLD_UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -128,6 +129,46 @@ def touching_next(shape: ObjectShape, finger_t1: Array, object_t: Array, toleran
     """True where the finger at t+1 touches the object left at its pose at t, i.e. step t -> t+1
     is one in which the finger can push the object."""
     return finger_surface_distance(shape, as_matrices(finger_t1)[..., :3, 3], object_t) <= tolerance
+
+
+def settled_when_released(
+    shape: ObjectShape, object_t1: Array, finger_t1: Array, rest_poses: list[Array], release_gap: float
+) -> Array:
+    """object_t1 (4,4), or, when the finger sphere at finger_t1 is more than release_gap (m) from
+    it and it is more than SETTLE_ANGLE from its nearest stable resting pose, the object fallen
+    onto that pose: turned about its lowest point and set on the table (z = 0). Kept as it is
+    if the fall would bring it into the finger.
+
+    Not in the thesis: an object can only stay tipped while something holds it, but an open-loop
+    rollout of learned densities can leave it hanging once the finger has passed (the steps of a
+    fall are few in the training data); see PoEPredictor's release_gap."""
+    centre = as_matrices(finger_t1)[:3, 3]
+    if finger_surface_distance(shape, centre, object_t1) <= release_gap:
+        return object_t1
+    rotation, position = object_t1[:3, :3], object_t1[:3, 3]
+    angle, rest_rotation, _height = nearest_resting_orientation(rotation, rest_poses)
+    if angle <= SETTLE_ANGLE:
+        return object_t1
+    vertices = shape.vertices() @ rotation.T + position
+    low = vertices[:, 2] <= vertices[:, 2].min() + 2e-3
+    pivot = vertices[low].mean(axis=0)
+    com = rotation @ shape.center_of_mass() + position
+    # It falls the way gravity turns it about the pivot: onto the nearest resting pose whose turn
+    # starts by lowering the centre of mass (the nearest of all if none does).
+    falls = []
+    for rest in rest_poses:
+        candidate_angle, candidate, _ = nearest_resting_orientation(rotation, [rest])
+        axis = rb.so3_log(candidate @ rotation.T)
+        if np.cross(axis, com - pivot)[2] < 0.0:
+            falls.append((candidate_angle, candidate))
+    if falls:
+        angle, rest_rotation = min(falls, key=lambda fall: fall[0])
+    turn = rest_rotation @ rotation.T
+    settled = rb.make_transform(rest_rotation, pivot + turn @ (position - pivot))
+    settled[2, 3] -= (shape.vertices() @ rest_rotation.T + settled[:3, 3])[:, 2].min()
+    if finger_surface_distance(shape, centre, settled) < 0.0:
+        return object_t1
+    return settled
 
 
 def object_moving(object_poses: Array) -> Array:

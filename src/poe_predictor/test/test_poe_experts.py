@@ -664,3 +664,39 @@ def test_lever_local_inputs_add_the_gravity_tilt_and_the_centre_of_mass_in_the_p
         LocalExpert(inputs="com")
     with pytest.raises(ValueError, match="inputs"):
         PoEPredictor(local_inputs="com").fit(generate_pushes(2, seed=1))
+
+
+def _tipped_about_the_upright_base(flap: ObjectShape, angle: float) -> np.ndarray:
+    """The standard polyflap resting at x = 0.3, turned by angle about its upright flange's outer
+    base edge (world x axis through y = 0, z = 0), the bottom flange lifting."""
+    rest = rb.make_transform(np.eye(3), [0.3, 0.0, flap.named_dimensions()["thickness"]])
+    pivot = np.array([0.3, 0.0, 0.0])
+    turn = rb.so3_exp([angle, 0.0, 0.0])
+    return rb.make_transform(turn, pivot - turn @ pivot) @ rest
+
+
+def test_a_released_tipped_flap_falls_back_or_topples_about_its_edge():
+    flap = ObjectShape.standard_polyflap()
+    rests = flap.stable_resting_poses()
+    far = rb.make_transform(np.eye(3), [1.0, 1.0, 1.0])
+    # Below its balance angle (42.9 degrees here: the centre of mass above the edge) it falls back
+    # onto the bottom flange, above it onto the upright's outer face (at 44 degrees too, though
+    # the bottom flange's resting pose is the nearer): each time turned about the edge it stands on.
+    for degrees, fallen in ((30.0, 0.0), (42.0, 0.0), (44.0, np.pi / 2), (60.0, np.pi / 2)):
+        tipped = np.radians(degrees)
+        settled = rep.settled_when_released(flap, _tipped_about_the_upright_base(flap, tipped), far, rests, 0.005)
+        np.testing.assert_allclose(settled, _tipped_about_the_upright_base(flap, fallen), atol=1e-9)
+    resting = _tipped_about_the_upright_base(flap, 0.0)
+    assert rep.settled_when_released(flap, resting, far, rests, 0.005) is resting
+
+
+def test_a_tipped_flap_the_finger_still_holds_is_left_as_it_is():
+    flap = ObjectShape.standard_polyflap()
+    rests = flap.stable_resting_poses()
+    tipped = _tipped_about_the_upright_base(flap, np.radians(30.0))
+    # The finger 1 mm off the upright flange's inner face, half way up: closer than the gap.
+    touching = tipped[:3, :3] @ [0.0, 0.004 + rep.FINGER_SPHERE_RADIUS + 0.001, 0.05] + tipped[:3, 3]
+    finger = rb.make_transform(np.eye(3), touching)
+    assert rep.settled_when_released(flap, tipped, finger, rests, 0.005) is tipped
+    # Farther than the gap, but the flap would fall back into the finger: still left as it is.
+    assert rep.settled_when_released(flap, tipped, finger, rests, 0.0005) is tipped

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from pushcell_common.rigid_body import Array, make_transform
+from pushcell_common.rigid_body import Array, make_transform, rotation_angle
 
 POLYFLAP_FIELDS = (
     "upright_width",
@@ -253,6 +253,26 @@ class ObjectShape:
             poses.append((float(c[2] + z0), pose))
         poses.sort(key=lambda item: item[0])
         return [p for _, p in poses]
+
+
+def nearest_resting_orientation(rotation: Array, rest_poses: list[Array]) -> tuple[float, Array, float]:
+    """The stable resting orientation nearest to a world rotation (3,3): (angle (rad) between
+    them, that orientation in the world, the body origin's height above the table there).
+
+    rest_poses are ObjectShape.stable_resting_poses(); each is turned about the vertical to the
+    yaw of `rotation` before the angles are compared."""
+    best: tuple[float, Array, float] | None = None
+    for rest in rest_poses:
+        m = rotation @ rest[:3, :3].T
+        yaw = np.arctan2(m[1, 0] - m[0, 1], m[0, 0] + m[1, 1])
+        c, s = np.cos(yaw), np.sin(yaw)
+        candidate = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rest[:3, :3]
+        angle = float(rotation_angle(candidate.T @ rotation))
+        if best is None or angle < best[0]:
+            best = (angle, candidate, float(rest[2, 3]))
+    if best is None:
+        raise ValueError("nearest_resting_orientation: no resting poses")
+    return best
 
 
 def validate_shape(kind: str, dimensions: tuple[float, ...] | list[float], mass: float) -> None:

@@ -3,7 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from pushcell_common.shapes import ObjectShape, ShapeError
+from pushcell_common import rigid_body as rb
+from pushcell_common.shapes import ObjectShape, ShapeError, nearest_resting_orientation
 
 
 def test_standard_polyflap_geometry_and_mass():
@@ -80,3 +81,19 @@ def test_from_dict_by_name():
     s = ObjectShape.from_dict({"kind": "box", "dimensions": {"size_x": 0.1, "size_y": 0.2, "size_z": 0.3}, "mass": 1.0})
     assert s.dimensions == (0.1, 0.2, 0.3)
     assert ObjectShape.from_dict(s.to_dict()) == s
+
+
+def test_nearest_resting_orientation_matches_the_yaw_and_measures_the_tilt():
+    flap = ObjectShape.standard_polyflap()
+    rests = flap.stable_resting_poses()
+    yawed = rb.so3_exp([0.0, 0.0, 0.7])
+    angle, rotation, height = nearest_resting_orientation(yawed, rests)
+    assert angle == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(rotation, yawed, atol=1e-9)
+    assert height == pytest.approx(flap.named_dimensions()["thickness"])
+    tipped = rb.so3_exp([0.3, 0.0, 0.0]) @ yawed  # tipped 0.3 rad about a horizontal axis
+    angle, rotation, _ = nearest_resting_orientation(tipped, rests)
+    assert angle == pytest.approx(0.3, abs=1e-9)
+    np.testing.assert_allclose(rotation, yawed, atol=1e-9)
+    with pytest.raises(ValueError, match="no resting poses"):
+        nearest_resting_orientation(yawed, [])
