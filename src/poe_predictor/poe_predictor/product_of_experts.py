@@ -438,13 +438,14 @@ class PoEPredictor:
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
     touch_tolerance (m, Sec. 5.2.1; representation.TOUCH_TOLERANCE, 0.5 mm since session 28);
     release_gap (m, None: off): a rollout step that leaves the object more than this from the
-    finger and tipped off its resting poses lets it fall onto the resting pose gravity turns it
-    to (representation.settled_when_released; not in the thesis: the learned densities left
-    flaps hanging tipped after the finger had slipped past them, and those pushes, which end
-    within the metric's 1 cm floor of their start, were most of Exp. 2's E_av). 1 cm chosen in
-    session 29 on the tuning pools (poe, paired per push against off, Exps. 1-7: +0.0001 /
-    -0.0976 / -0.0111 / -0.0344 / -0.0034 / +0.0075 +- 0.0154 / +0.0016 +- 0.0009; 5 mm gained
-    more in Exps. 3-4 but lost 0.054 in Exp. 6, 2 cm gained less; results/README.md); seed.
+    finger and tipped off the resting pose it started on lets it fall back onto that pose, if
+    gravity turns it that way (representation.settled_when_released; not in the thesis: the
+    learned densities left flaps hanging tipped after the finger had slipped past them, and
+    those pushes, which end within the metric's 1 cm floor of their start, were most of Exp.
+    2's E_av). Off by default: at 1 cm (session 29, results/README.md) it gained in Exps. 1-5
+    (Exp. 2 poe 0.224 -> 0.172, Exp. 4 0.359 -> 0.325) and lost in Exp. 6 (0.172 -> 0.211 to
+    0.249 with the variants tried), a loss the tuning pools did not show and which is not
+    understood yet; seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -476,7 +477,7 @@ class PoEPredictor:
         max_samples: int | None = None,
         shape_max_samples: int | None = 20000,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
-        release_gap: float | None = 0.01,
+        release_gap: float | None = None,
         seed: int = 0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
@@ -815,7 +816,7 @@ class PoEPredictor:
         branches: list[tuple[float, int, Array]] = []
         in_contact = t0 > 0  # a branch starts inside the contact phase
         b = b0
-        rest_poses = None  # the shape's stable resting poses, when release_gap needs them
+        start_rest = None  # the resting pose the object starts on, when release_gap needs it
         for t in range(t0, len(a) - 1):
             if not in_contact:
                 in_contact = bool(rep.touching_next(shape, a[t + 1], b, self.touch_tolerance))
@@ -835,9 +836,9 @@ class PoEPredictor:
                 branches.append((weight, t, alt_xi))
             moved = _moved_by_twist(b, np.ascontiguousarray(xi, dtype=float))
             if self.release_gap is not None:
-                if rest_poses is None:
-                    rest_poses = shape.stable_resting_poses()
-                moved = rep.settled_when_released(shape, moved, a[t + 1], rest_poses, self.release_gap)
+                if start_rest is None:
+                    start_rest = rep.starting_rest(shape, b0)
+                moved = rep.settled_when_released(shape, moved, a[t + 1], start_rest, self.release_gap)
             b = moved
             poses.append(b)
             logs.append(logp)

@@ -22,7 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from pushcell_common import rigid_body as rb
-from pushcell_common.katana import FINGER_SPHERE_RADIUS  # the finger's sphere tip, its centre frame A
+
+# The finger: a sphere tip (frame A at its centre) and a rod along A's z axis.
+from pushcell_common.katana import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS
 from pushcell_common.shapes import ObjectShape, nearest_resting_orientation
 from pushcell_common.trial_bag import Trial
 
@@ -38,7 +40,7 @@ Array = np.ndarray
 TOUCH_TOLERANCE = 0.0005
 REST_TRANSLATION = 1e-4  # m per step, below this (and REST_ROTATION) the object counts as at rest
 REST_ROTATION = 1e-3  # rad per step
-SETTLE_ANGLE = np.radians(2.0)  # a released object further than this from resting falls (settled_when_released)
+SETTLE_ANGLE = np.radians(2.0)  # a released object tipped more than this falls back (settled_when_released)
 WORLD_UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -131,42 +133,55 @@ def touching_next(shape: ObjectShape, finger_t1: Array, object_t: Array, toleran
     return finger_surface_distance(shape, as_matrices(finger_t1)[..., :3, 3], object_t) <= tolerance
 
 
+def whole_finger_gap(shape: ObjectShape, finger_pose: Array, object_pose: Array, rod_samples: int = 10) -> float:
+    """Distance (m, < 0: penetrating) between the object at object_pose (4,4) and the whole finger
+    at finger_pose (4,4): its sphere and its rod, which runs along A's z axis from the sphere's
+    surface to FINGER_ROD_LENGTH (sampled at rod_samples points)."""
+    a = as_matrices(finger_pose)
+    rod = a[:3, 3] + np.linspace(FINGER_SPHERE_RADIUS, FINGER_ROD_LENGTH, rod_samples)[:, None] * a[:3, 2]
+    local = (rod - object_pose[:3, 3]) @ object_pose[:3, :3]
+    rod_gap = float(shape.signed_distance(local).min()) - FINGER_ROD_RADIUS
+    return min(float(finger_surface_distance(shape, a[:3, 3], object_pose)), rod_gap)
+
+
+def starting_rest(shape: ObjectShape, object_pose: Array) -> Array:
+    """The stable resting pose (ObjectShape.stable_resting_poses) nearest to object_pose (4,4)."""
+    rests = shape.stable_resting_poses()
+    angles = [nearest_resting_orientation(object_pose[:3, :3], [rest])[0] for rest in rests]
+    return rests[int(np.argmin(angles))]
+
+
 def settled_when_released(
-    shape: ObjectShape, object_t1: Array, finger_t1: Array, rest_poses: list[Array], release_gap: float
+    shape: ObjectShape, object_t1: Array, finger_t1: Array, start_rest: Array, release_gap: float
 ) -> Array:
-    """object_t1 (4,4), or, when the finger sphere at finger_t1 is more than release_gap (m) from
-    it and it is more than SETTLE_ANGLE from its nearest stable resting pose, the object fallen
-    onto that pose: turned about its lowest point and set on the table (z = 0). Kept as it is
-    if the fall would bring it into the finger.
+    """object_t1 (4,4), or, when the finger at finger_t1 (sphere and rod, whole_finger_gap) is
+    more than release_gap (m) from it, it is tipped more than SETTLE_ANGLE off the resting pose the push started on
+    (start_rest, starting_rest's) and gravity turns it back towards that pose, the object fallen
+    back onto it: turned about its lowest point and set on the table (z = 0). Kept as it is if
+    the fall would bring it into the finger, or if gravity turns it the other way.
 
     Not in the thesis: an object can only stay tipped while something holds it, but an open-loop
-    rollout of learned densities can leave it hanging once the finger has passed (the steps of a
-    fall are few in the training data); see PoEPredictor's release_gap."""
-    centre = as_matrices(finger_t1)[:3, 3]
-    if finger_surface_distance(shape, centre, object_t1) <= release_gap:
+    rollout of learned densities left flaps hanging tipped after the finger had slipped past them
+    (the steps of a fall are few in the training data); see PoEPredictor's release_gap. Only the
+    fall back: letting it fall onto any resting pose the way gravity turns it toppled flaps in
+    Exp. 6 that the finger held past their balance and let back down (poe E_av 0.1716 -> 0.2491
+    there, session 29)."""
+    if whole_finger_gap(shape, finger_t1, object_t1) <= release_gap:
         return object_t1
     rotation, position = object_t1[:3, :3], object_t1[:3, 3]
-    angle, rest_rotation, _height = nearest_resting_orientation(rotation, rest_poses)
+    angle, rest_rotation, _height = nearest_resting_orientation(rotation, [start_rest])
     if angle <= SETTLE_ANGLE:
         return object_t1
     vertices = shape.vertices() @ rotation.T + position
-    low = vertices[:, 2] <= vertices[:, 2].min() + 2e-3
+    low = vertices[:, 2] <= vertices[:, 2].min() + 5e-4  # the edge or corner it stands on
     pivot = vertices[low].mean(axis=0)
     com = rotation @ shape.center_of_mass() + position
-    # It falls the way gravity turns it about the pivot: onto the nearest resting pose whose turn
-    # starts by lowering the centre of mass (the nearest of all if none does).
-    falls = []
-    for rest in rest_poses:
-        candidate_angle, candidate, _ = nearest_resting_orientation(rotation, [rest])
-        axis = rb.so3_log(candidate @ rotation.T)
-        if np.cross(axis, com - pivot)[2] < 0.0:
-            falls.append((candidate_angle, candidate))
-    if falls:
-        angle, rest_rotation = min(falls, key=lambda fall: fall[0])
+    if np.cross(rb.so3_log(rest_rotation @ rotation.T), com - pivot)[2] >= 0.0:
+        return object_t1  # the turn back would lift the centre of mass: it is past its balance
     turn = rest_rotation @ rotation.T
     settled = rb.make_transform(rest_rotation, pivot + turn @ (position - pivot))
     settled[2, 3] -= (shape.vertices() @ rest_rotation.T + settled[:3, 3])[:, 2].min()
-    if finger_surface_distance(shape, centre, settled) < 0.0:
+    if whole_finger_gap(shape, finger_t1, settled) < 0.0:
         return object_t1
     return settled
 
