@@ -438,14 +438,15 @@ class PoEPredictor:
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
     touch_tolerance (m, Sec. 5.2.1; representation.TOUCH_TOLERANCE, 0.5 mm since session 28);
     release_gap (m, None: off): a rollout step that leaves the object more than this from the
-    finger and tipped off the resting pose it started on lets it fall back onto that pose, if
-    gravity turns it that way (representation.settled_when_released; not in the thesis: the
-    learned densities left flaps hanging tipped after the finger had slipped past them, and
-    those pushes, which end within the metric's 1 cm floor of their start, were most of Exp.
-    2's E_av). Off by default: at 1 cm (session 29, results/README.md) it gained in Exps. 1-5
-    (Exp. 2 poe 0.224 -> 0.172, Exp. 4 0.359 -> 0.325) and lost in Exp. 6 (0.172 -> 0.211 to
-    0.249 with the variants tried), a loss the tuning pools did not show and which is not
-    understood yet; seed.
+    finger (sphere and rod), off every resting pose, lets it fall back onto the resting pose it
+    started on, if gravity turns it that way (representation.settled_when_released; not in the
+    thesis: the learned densities left flaps hanging tipped after the finger had slipped past
+    them, and those pushes, which end within the metric's 1 cm floor of their start, were most
+    of Exp. 2's E_av). Off by default for now: at 1 cm on the tuning pools (session 29, poe,
+    paired per push against off) Exps. 1-7 -0.0000 / -0.0830 +- 0.0346 / +0.0036 +- 0.0014 /
+    -0.0282 +- 0.0177 / -0.0021 +- 0.0007 / -0.0001 / +0.0000, and Exp. 6's pool (10 folds)
+    -0.0008 +- 0.0028, but no full run has measured it yet (an earlier rule lost 0.078 in Exp.
+    6; results/README.md); seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -816,7 +817,7 @@ class PoEPredictor:
         branches: list[tuple[float, int, Array]] = []
         in_contact = t0 > 0  # a branch starts inside the contact phase
         b = b0
-        start_rest = None  # the resting pose the object starts on, when release_gap needs it
+        rests = start_rest = None  # the shape's resting poses and the one it starts on (release_gap)
         for t in range(t0, len(a) - 1):
             if not in_contact:
                 in_contact = bool(rep.touching_next(shape, a[t + 1], b, self.touch_tolerance))
@@ -836,9 +837,10 @@ class PoEPredictor:
                 branches.append((weight, t, alt_xi))
             moved = _moved_by_twist(b, np.ascontiguousarray(xi, dtype=float))
             if self.release_gap is not None:
-                if start_rest is None:
-                    start_rest = rep.starting_rest(shape, b0)
-                moved = rep.settled_when_released(shape, moved, a[t + 1], start_rest, self.release_gap)
+                if rests is None:
+                    rests = shape.stable_resting_poses()
+                    start_rest = rep.starting_rest(rests, b0)
+                moved = rep.settled_when_released(shape, moved, a[t + 1], rests, start_rest, self.release_gap)
             b = moved
             poses.append(b)
             logs.append(logp)

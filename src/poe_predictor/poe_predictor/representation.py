@@ -41,6 +41,7 @@ TOUCH_TOLERANCE = 0.0005
 REST_TRANSLATION = 1e-4  # m per step, below this (and REST_ROTATION) the object counts as at rest
 REST_ROTATION = 1e-3  # rad per step
 SETTLE_ANGLE = np.radians(2.0)  # a released object tipped more than this falls back (settled_when_released)
+SETTLE_TABLE_DEPTH = 2e-3  # m, ... unless its prediction is deeper than this in the table
 WORLD_UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -144,15 +145,20 @@ def whole_finger_gap(shape: ObjectShape, finger_pose: Array, object_pose: Array,
     return min(float(finger_surface_distance(shape, a[:3, 3], object_pose)), rod_gap)
 
 
-def starting_rest(shape: ObjectShape, object_pose: Array) -> Array:
-    """The stable resting pose (ObjectShape.stable_resting_poses) nearest to object_pose (4,4)."""
-    rests = shape.stable_resting_poses()
+def starting_rest(rests: list[Array], object_pose: Array) -> Array:
+    """The stable resting pose of rests (ObjectShape.stable_resting_poses()) nearest to
+    object_pose (4,4)."""
     angles = [nearest_resting_orientation(object_pose[:3, :3], [rest])[0] for rest in rests]
     return rests[int(np.argmin(angles))]
 
 
 def settled_when_released(
-    shape: ObjectShape, object_t1: Array, finger_t1: Array, start_rest: Array, release_gap: float
+    shape: ObjectShape,
+    object_t1: Array,
+    finger_t1: Array,
+    rests: list[Array],
+    start_rest: Array,
+    release_gap: float,
 ) -> Array:
     """object_t1 (4,4), or, when the finger at finger_t1 (sphere and rod, whole_finger_gap) is
     more than release_gap (m) from it, it is tipped more than SETTLE_ANGLE off the resting pose the push started on
@@ -169,10 +175,12 @@ def settled_when_released(
     if whole_finger_gap(shape, finger_t1, object_t1) <= release_gap:
         return object_t1
     rotation, position = object_t1[:3, :3], object_t1[:3, 3]
-    angle, rest_rotation, _height = nearest_resting_orientation(rotation, [start_rest])
-    if angle <= SETTLE_ANGLE:
-        return object_t1
+    if nearest_resting_orientation(rotation, rests)[0] <= SETTLE_ANGLE:
+        return object_t1  # it rests (on another face, e.g. a flap of another angle on its upright)
+    _, rest_rotation, _ = nearest_resting_orientation(rotation, [start_rest])
     vertices = shape.vertices() @ rotation.T + position
+    if vertices[:, 2].min() < -SETTLE_TABLE_DEPTH:
+        return object_t1  # it is in the table: where it stands is not known
     low = vertices[:, 2] <= vertices[:, 2].min() + 5e-4  # the edge or corner it stands on
     pivot = vertices[low].mean(axis=0)
     com = rotation @ shape.center_of_mass() + position

@@ -677,30 +677,32 @@ def _tipped_about_the_upright_base(flap: ObjectShape, angle: float) -> np.ndarra
 
 def test_a_released_tipped_flap_falls_back_about_its_edge_below_its_balance():
     flap = ObjectShape.standard_polyflap()
-    start = rep.starting_rest(flap, _tipped_about_the_upright_base(flap, 0.0))
-    np.testing.assert_allclose(start, flap.stable_resting_poses()[1])  # on its bottom flange
+    rests = flap.stable_resting_poses()
+    start = rep.starting_rest(rests, _tipped_about_the_upright_base(flap, 0.0))
+    np.testing.assert_allclose(start, rests[1])  # on its bottom flange
     far = rb.make_transform(np.eye(3), [1.0, 1.0, 1.0])
     # Below its balance angle (42.9 degrees here: the centre of mass above the edge) it falls back
     # onto the bottom flange, turned about the edge it stands on; past it, it is left as predicted
     # (it may topple, or the finger may hold it: the learned experts say which).
     for degrees in (30.0, 42.0):
         tipped = _tipped_about_the_upright_base(flap, np.radians(degrees))
-        settled = rep.settled_when_released(flap, tipped, far, start, 0.005)
+        settled = rep.settled_when_released(flap, tipped, far, rests, start, 0.005)
         np.testing.assert_allclose(settled, _tipped_about_the_upright_base(flap, 0.0), atol=1e-9)
     for degrees in (44.0, 60.0, 89.0):
         tipped = _tipped_about_the_upright_base(flap, np.radians(degrees))
-        assert rep.settled_when_released(flap, tipped, far, start, 0.005) is tipped
+        assert rep.settled_when_released(flap, tipped, far, rests, start, 0.005) is tipped
     resting = _tipped_about_the_upright_base(flap, 0.0)
-    assert rep.settled_when_released(flap, resting, far, start, 0.005) is resting
+    assert rep.settled_when_released(flap, resting, far, rests, start, 0.005) is resting
 
 
 def test_a_tipped_flap_the_finger_still_holds_is_left_as_it_is():
     flap = ObjectShape.standard_polyflap()
-    start = rep.starting_rest(flap, _tipped_about_the_upright_base(flap, 0.0))
+    rests = flap.stable_resting_poses()
+    start = rep.starting_rest(rests, _tipped_about_the_upright_base(flap, 0.0))
     tipped = _tipped_about_the_upright_base(flap, np.radians(30.0))
     # The finger 1 mm off the upright flange's inner face, half way up: closer than the gap.
     touching = tipped[:3, :3] @ [0.0, 0.004 + rep.FINGER_SPHERE_RADIUS + 0.001, 0.05] + tipped[:3, 3]
     finger = rb.make_transform(np.eye(3), touching)
-    assert rep.settled_when_released(flap, tipped, finger, start, 0.005) is tipped
+    assert rep.settled_when_released(flap, tipped, finger, rests, start, 0.005) is tipped
     # Farther than the gap, but the flap would fall back into the finger: still left as it is.
-    assert rep.settled_when_released(flap, tipped, finger, start, 0.0005) is tipped
+    assert rep.settled_when_released(flap, tipped, finger, rests, start, 0.0005) is tipped
