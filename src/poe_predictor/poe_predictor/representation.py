@@ -161,10 +161,12 @@ def settled_when_released(
     release_gap: float,
 ) -> Array:
     """object_t1 (4,4), or, when the finger at finger_t1 (sphere and rod, whole_finger_gap) is
-    more than release_gap (m) from it, it is tipped more than SETTLE_ANGLE off the resting pose the push started on
-    (start_rest, starting_rest's) and gravity turns it back towards that pose, the object fallen
-    back onto it: turned about its lowest point and set on the table (z = 0). Kept as it is if
-    the fall would bring it into the finger, or if gravity turns it the other way.
+    more than release_gap (m) from it, it is more than SETTLE_ANGLE from every resting pose
+    (rests, the shape's stable_resting_poses()) and gravity turns it back towards the one the
+    push started on (start_rest, starting_rest's), the object fallen back onto that: turned about
+    its lowest point and set on the table (z = 0). Kept as it is if the fall would bring it into
+    the finger, if gravity turns it the other way, or if the prediction has it deeper than
+    SETTLE_TABLE_DEPTH in the table (where it stands is then not known).
 
     Not in the thesis: an object can only stay tipped while something holds it, but an open-loop
     rollout of learned densities left flaps hanging tipped after the finger had slipped past them
@@ -178,17 +180,18 @@ def settled_when_released(
     if nearest_resting_orientation(rotation, rests)[0] <= SETTLE_ANGLE:
         return object_t1  # it rests (on another face, e.g. a flap of another angle on its upright)
     _, rest_rotation, _ = nearest_resting_orientation(rotation, [start_rest])
-    vertices = shape.vertices() @ rotation.T + position
+    body_vertices = shape.vertices()
+    vertices = body_vertices @ rotation.T + position
     if vertices[:, 2].min() < -SETTLE_TABLE_DEPTH:
         return object_t1  # it is in the table: where it stands is not known
     low = vertices[:, 2] <= vertices[:, 2].min() + 5e-4  # the edge or corner it stands on
     pivot = vertices[low].mean(axis=0)
     com = rotation @ shape.center_of_mass() + position
-    if np.cross(rb.so3_log(rest_rotation @ rotation.T), com - pivot)[2] >= 0.0:
-        return object_t1  # the turn back would lift the centre of mass: it is past its balance
     turn = rest_rotation @ rotation.T
+    if np.cross(rb.so3_log(turn), com - pivot)[2] >= 0.0:
+        return object_t1  # the turn back would lift the centre of mass: it is past its balance
     settled = rb.make_transform(rest_rotation, pivot + turn @ (position - pivot))
-    settled[2, 3] -= (shape.vertices() @ rest_rotation.T + settled[:3, 3])[:, 2].min()
+    settled[2, 3] -= (body_vertices @ rest_rotation.T + settled[:3, 3])[:, 2].min()
     if whole_finger_gap(shape, finger_t1, settled) < 0.0:
         return object_t1
     return settled
