@@ -437,16 +437,14 @@ class PoEPredictor:
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
     touch_tolerance (m, Sec. 5.2.1; representation.TOUCH_TOLERANCE, 0.5 mm since session 28);
-    release_gap (m, None: off): a rollout step that leaves the object more than this from the
-    finger (sphere and rod), off every resting pose, lets it fall back onto the resting pose it
+    release_gap (m, 1 cm; None: off): a rollout step that leaves the object more than this from
+    the finger (sphere and rod), off every resting pose, lets it fall back onto the resting pose it
     started on, if gravity turns it that way (representation.settled_when_released; not in the
     thesis: the learned densities left flaps hanging tipped after the finger had slipped past
     them, and those pushes, which end within the metric's 1 cm floor of their start, were most
-    of Exp. 2's E_av). Off by default for now: at 1 cm on the tuning pools (session 29, poe,
-    paired per push against off) Exps. 1-7 -0.0000 / -0.0830 +- 0.0346 / +0.0036 +- 0.0014 /
-    -0.0282 +- 0.0177 / -0.0021 +- 0.0007 / -0.0001 / +0.0000, and Exp. 6's pool (10 folds)
-    -0.0008 +- 0.0028, but no full run has measured it yet (an earlier rule lost 0.078 in Exp.
-    6; results/README.md); seed.
+    of Exp. 2's E_av). On the tuning pools (session 29, poe, paired per push against off) Exps.
+    1-7 -0.0000 / -0.0830 +- 0.0346 / +0.0036 +- 0.0014 / -0.0282 +- 0.0177 / -0.0021 +- 0.0007
+    / -0.0001 / +0.0000 (an earlier rule lost 0.078 in Exp. 6; results/README.md); seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -478,7 +476,7 @@ class PoEPredictor:
         max_samples: int | None = None,
         shape_max_samples: int | None = 20000,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
-        release_gap: float | None = None,
+        release_gap: float | None = 0.01,
         seed: int = 0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
