@@ -34,9 +34,9 @@ import numpy as np
 from joblib import Parallel, delayed
 
 from poe_predictor.experiments.definitions import EXPERIMENTS
-from poe_predictor.experiments.runner import predict_trials
 from poe_predictor.experiments.trials import ensure_pool, load_pool
 from poe_predictor.methods import make_predictor
+from poe_predictor.prediction import predict_trials
 from pushcell_common.metrics import DEFAULT_MIN_RANGE, trajectory_errors
 from pushcell_common.rigid_body import Array, pose_vector_to_matrix
 

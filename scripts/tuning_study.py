@@ -33,10 +33,10 @@ import numpy as np
 from joblib import Parallel, delayed
 
 from poe_predictor.experiments.definitions import EXPERIMENTS, TrialPool
-from poe_predictor.experiments.runner import predict_trials
 from poe_predictor.experiments.trials import ensure_pool, load_pool
 from poe_predictor.methods import make_predictor, predictor_class
 from poe_predictor.metrics import evaluate_predictions
+from poe_predictor.prediction import predict_trials
 
 TRAIN_SEED = 11
 HELD_OUT_SEED = 12

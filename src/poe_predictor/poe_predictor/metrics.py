@@ -25,6 +25,8 @@ from pushcell_common.metrics import (  # one implementation, shared with the dem
 from pushcell_common.rigid_body import Array
 from pushcell_common.trial_bag import Trial
 
+from .prediction import predict_trials
+
 __all__ = [
     "DEFAULT_MIN_RANGE",
     "DEFAULT_NUM_POINTS",
@@ -78,15 +80,13 @@ def evaluate_predictor(predictor: Any, trials: Sequence[Trial], **error_kwargs: 
     "E_f_m", "trials", "per_trial" and "seconds" (wall time spent predicting)."""
     import time
 
-    predicted = []
-    seconds = 0.0
     for trial in trials:
         if not trial.has_object_trajectory:
             raise ValueError(f"trial {trial.name!r}: /object/pose does not cover every finger stamp")
-        start = time.perf_counter()
-        prediction = predictor.predict(trial.shape, trial.object_poses[0], trial.finger_stamps_ns, trial.finger_poses)
-        seconds += time.perf_counter() - start
-        predicted.append(np.asarray(prediction.object_poses, dtype=float))
+    start = time.perf_counter()
+    predictions = predict_trials(predictor, list(trials))
+    seconds = time.perf_counter() - start
+    predicted = [np.asarray(p.object_poses, dtype=float) for p in predictions]
     result = evaluate_predictions(trials, predicted, **error_kwargs)
     result["seconds"] = seconds
     return result

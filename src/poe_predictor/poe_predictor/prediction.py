@@ -47,6 +47,16 @@ class PushPredictor(Protocol):
     def from_state(cls, arrays: dict[str, np.ndarray], meta: dict) -> PushPredictor: ...
 
 
+def predict_trials(predictor: PushPredictor, trials: list[Trial], allow_other_kind: bool = False) -> list[Prediction]:
+    """The trials' predictions, open loop from each one's initial pose, shape and finger
+    trajectory (nothing else): by the predictor's predict_many where it has one (the rollouts side
+    by side, each the same as predict's: lockstep module), else by predict, trial by trial."""
+    pushes = [(t.shape, t.object_poses[0], t.finger_stamps_ns, t.finger_poses) for t in trials]
+    if hasattr(predictor, "predict_many"):
+        return predictor.predict_many(pushes, allow_other_kind=allow_other_kind)
+    return [predictor.predict(*push, allow_other_kind=allow_other_kind) for push in pushes]
+
+
 class PredictionInputError(ValueError):
     """A prediction request that cannot be served; the message names the problem."""
 

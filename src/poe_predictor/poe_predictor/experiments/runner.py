@@ -28,6 +28,7 @@ from poe_predictor.cross_validation import k_fold_splits
 from poe_predictor.experiments.definitions import METHODS, Experiment, MethodVariant
 from poe_predictor.methods import make_predictor
 from poe_predictor.model_io import ModelFormatError, load_model, save_model
+from poe_predictor.prediction import predict_trials
 
 
 @dataclass(frozen=True)
@@ -333,16 +334,6 @@ def run_unit(unit: Unit) -> dict[str, Any]:
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["traceback"] = traceback.format_exc(limit=4)
     return result
-
-
-def predict_trials(predictor: Any, test: list, allow_other_kind: bool = False) -> list:
-    """The test trials' predictions, open loop from each one's initial pose, shape and finger
-    trajectory: by the predictor's predict_many where it has one (the rollouts side by side, each
-    the same as predict's: lockstep module), else by predict, trial by trial."""
-    pushes = [(t.shape, t.object_poses[0], t.finger_stamps_ns, t.finger_poses) for t in test]
-    if hasattr(predictor, "predict_many"):
-        return predictor.predict_many(pushes, allow_other_kind=allow_other_kind)
-    return [predictor.predict(*push, allow_other_kind=allow_other_kind) for push in pushes]
 
 
 def _where() -> str:
