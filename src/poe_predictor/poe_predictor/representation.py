@@ -25,7 +25,7 @@ from pushcell_common import rigid_body as rb
 
 # The finger: a sphere tip (frame A at its centre) and a rod along A's z axis.
 from pushcell_common.katana import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS
-from pushcell_common.shapes import ObjectShape, nearest_resting_orientation
+from pushcell_common.shapes import ObjectShape, nearest_resting_orientation, resting_orientation_angles
 from pushcell_common.trial_bag import Trial
 
 Array = np.ndarray
@@ -140,16 +140,15 @@ def whole_finger_gap(shape: ObjectShape, finger_pose: Array, object_pose: Array,
     surface to FINGER_ROD_LENGTH (sampled at rod_samples points)."""
     a = as_matrices(finger_pose)
     rod = a[:3, 3] + np.linspace(FINGER_SPHERE_RADIUS, FINGER_ROD_LENGTH, rod_samples)[:, None] * a[:3, 2]
-    local = (rod - object_pose[:3, 3]) @ object_pose[:3, :3]
-    rod_gap = float(shape.signed_distance(local).min()) - FINGER_ROD_RADIUS
-    return min(float(finger_surface_distance(shape, a[:3, 3], object_pose)), rod_gap)
+    points = np.vstack([a[:3, 3], rod])  # the sphere's centre, then the rod: one distance query
+    distances = shape.signed_distance((points - object_pose[:3, 3]) @ object_pose[:3, :3])
+    return min(float(distances[0]) - FINGER_SPHERE_RADIUS, float(distances[1:].min()) - FINGER_ROD_RADIUS)
 
 
 def starting_rest(rests: list[Array], object_pose: Array) -> Array:
     """The stable resting pose of rests (ObjectShape.stable_resting_poses()) nearest to
     object_pose (4,4)."""
-    angles = [nearest_resting_orientation(object_pose[:3, :3], [rest])[0] for rest in rests]
-    return rests[int(np.argmin(angles))]
+    return rests[int(np.argmin(resting_orientation_angles(object_pose[:3, :3], rests)[0]))]
 
 
 def settled_when_released(

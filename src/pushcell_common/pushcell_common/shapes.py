@@ -255,24 +255,31 @@ class ObjectShape:
         return [p for _, p in poses]
 
 
+def resting_orientation_angles(rotation: Array, rest_poses: list[Array]) -> tuple[Array, Array]:
+    """The angles (n,) (rad) between a world rotation (3,3) and each stable resting orientation
+    of rest_poses (ObjectShape.stable_resting_poses()), each turned about the vertical to the yaw
+    of `rotation` first, and those turned orientations (n,3,3), side by side."""
+    rests = np.asarray([rest[:3, :3] for rest in rest_poses], dtype=float).reshape(-1, 3, 3)
+    m = np.asarray(rotation, dtype=float) @ rests.transpose(0, 2, 1)
+    yaw = np.arctan2(m[:, 1, 0] - m[:, 0, 1], m[:, 0, 0] + m[:, 1, 1])
+    c, s = np.cos(yaw), np.sin(yaw)
+    turn = np.zeros_like(rests)
+    turn[:, 0, 0], turn[:, 0, 1], turn[:, 1, 0], turn[:, 1, 1], turn[:, 2, 2] = c, -s, s, c, 1.0
+    candidates = turn @ rests
+    return rotation_angle(candidates.transpose(0, 2, 1) @ rotation), candidates
+
+
 def nearest_resting_orientation(rotation: Array, rest_poses: list[Array]) -> tuple[float, Array, float]:
     """The stable resting orientation nearest to a world rotation (3,3): (angle (rad) between
     them, that orientation in the world, the body origin's height above the table there).
 
     rest_poses are ObjectShape.stable_resting_poses(); each is turned about the vertical to the
-    yaw of `rotation` before the angles are compared."""
-    best: tuple[float, Array, float] | None = None
-    for rest in rest_poses:
-        m = rotation @ rest[:3, :3].T
-        yaw = np.arctan2(m[1, 0] - m[0, 1], m[0, 0] + m[1, 1])
-        c, s = np.cos(yaw), np.sin(yaw)
-        candidate = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rest[:3, :3]
-        angle = float(rotation_angle(candidate.T @ rotation))
-        if best is None or angle < best[0]:
-            best = (angle, candidate, float(rest[2, 3]))
-    if best is None:
+    yaw of `rotation` before the angles are compared (resting_orientation_angles)."""
+    if not rest_poses:
         raise ValueError("nearest_resting_orientation: no resting poses")
-    return best
+    angles, candidates = resting_orientation_angles(rotation, rest_poses)
+    best = int(np.argmin(angles))
+    return float(angles[best]), candidates[best], float(rest_poses[best][2, 3])
 
 
 def validate_shape(kind: str, dimensions: tuple[float, ...] | list[float], mass: float) -> None:
