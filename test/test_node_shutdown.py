@@ -2,6 +2,7 @@
 traceback (every node's main ends in pushcell_common.ros_env.spin_node)."""
 
 import subprocess
+import sys
 import time
 
 import pytest
@@ -50,3 +51,36 @@ def test_bad_parameters_stop_the_node_with_a_reason(ros_env):
     done = subprocess.run(argv, env=ros_env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done.stdout + done.stderr
     assert "tracker_node: error: camera_pose" in done.stderr and "Traceback" not in done.stderr, done.stderr
+
+
+STARTING_NODE = """
+import sys
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import String
+from pushcell_common.ros_env import spin_node
+
+class Starting(Node):
+    def __init__(self):
+        super().__init__("starting_node")
+        if sys.argv[1] == "interrupted":
+            rclpy.shutdown()  # what rclpy's SIGINT handler does to a node still starting
+        else:
+            raise ValueError("a fault of the node's own")
+        self.create_publisher(String, "/starting", 10)
+
+rclpy.init()
+sys.exit(spin_node(Starting))
+"""
+
+
+def test_ctrl_c_while_a_node_starts_stops_it_quietly_but_its_own_faults_propagate(ros_env):
+    interrupted = subprocess.run(
+        [sys.executable, "-c", STARTING_NODE, "interrupted"], env=ros_env, capture_output=True, text=True, timeout=60
+    )
+    assert interrupted.returncode == 0, interrupted.stdout + interrupted.stderr
+    assert "Traceback" not in interrupted.stderr, interrupted.stderr
+    faulty = subprocess.run(
+        [sys.executable, "-c", STARTING_NODE, "faulty"], env=ros_env, capture_output=True, text=True, timeout=60
+    )
+    assert faulty.returncode == 1 and "ValueError: a fault of the node's own" in faulty.stderr, faulty.stderr

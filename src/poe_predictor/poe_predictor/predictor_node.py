@@ -194,7 +194,6 @@ def main(args: list[str] | None = None) -> None:
             except (ModelFormatError, ValueError, UnknownMethodError) as exc:
                 self.get_logger().error(f"no model loaded: {exc}")
                 self.models = ModelSet()
-            self.get_logger().info(f"models loaded: {sorted(self.models.models) or 'none'}")
             self.pose_pub = self.create_publisher(PoseArray, "/predictor/prediction", 10)
             self.marker_pub = self.create_publisher(MarkerArray, "/predictor/markers", 10)
             self.create_service(
@@ -216,6 +215,8 @@ def main(args: list[str] | None = None) -> None:
                 self.create_subscription(ObjectShapeMsg, "/object/shape", self.on_shape, latched, callback_group=group)
                 self.create_subscription(PoseStamped, "/finger/pose", self.on_finger, 50, callback_group=group)
                 self.create_subscription(PoseStamped, "/object/pose", self.on_object, 50, callback_group=group)
+            # Said last: the line tells a caller (and the tests) that the node is up.
+            self.get_logger().info(f"models loaded: {sorted(self.models.models) or 'none'}")
 
         # Service.
 

@@ -94,6 +94,12 @@ def spin_node(
         except start_errors as exc:
             print(f"{program}: error: {exc}", file=sys.stderr, flush=True)
             return 2
+        except Exception:
+            if rclpy.ok():
+                raise
+            # Ctrl-C while the node was starting: rclpy's SIGINT handler shut the context down,
+            # and the node's next rcl call (creating a publisher, ...) failed on it.
+            return 0
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
