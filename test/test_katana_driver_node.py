@@ -83,7 +83,8 @@ class Client:
     def close(self):
         self._running = False
         self._spin.join(timeout=5)
-        self.executor.shutdown()
+        # Bounded: a spin in another thread can miss the shutdown wake-up (ros2/rclpy#968).
+        self.executor.shutdown(timeout_sec=5.0)
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
 

@@ -98,7 +98,8 @@ class Harness:
         return future.result()
 
     def close(self) -> None:
-        self.executor.shutdown()
+        # Bounded: a spin in another thread can miss the shutdown wake-up (ros2/rclpy#968).
+        self.executor.shutdown(timeout_sec=5.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
