@@ -83,7 +83,8 @@ def compare_units(
             b = np.concatenate(lists[metric + "_second"])
             # Pushes a predictor failed on (NaN in either run) cannot be paired.
             both = np.isfinite(a) & np.isfinite(b)
-            row["pushes"] = int(both.sum())
+            if metric == "E_av":
+                row["pushes"] = int(both.sum())
             diff, sem = _mean_sem(b[both] - a[both])
             row[metric + "_first"] = float(a[both].mean())
             row[metric + "_second"] = float(b[both].mean())
