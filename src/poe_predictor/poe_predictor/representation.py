@@ -25,7 +25,7 @@ from pushcell_common import rigid_body as rb
 
 # The finger: a sphere tip (frame A at its centre) and a rod along A's z axis.
 from pushcell_common.katana import FINGER_ROD_LENGTH, FINGER_ROD_RADIUS, FINGER_SPHERE_RADIUS
-from pushcell_common.shapes import ObjectShape, nearest_resting_orientation, resting_orientation_angles
+from pushcell_common.shapes import ObjectShape, resting_orientation_angles
 from pushcell_common.trial_bag import Trial
 
 Array = np.ndarray
@@ -176,9 +176,11 @@ def settled_when_released(
     if whole_finger_gap(shape, finger_t1, object_t1) <= release_gap:
         return object_t1
     rotation, position = object_t1[:3, :3], object_t1[:3, 3]
-    if nearest_resting_orientation(rotation, rests)[0] <= SETTLE_ANGLE:
+    # One query for every resting pose and, last, the start's (turned to the object's yaw).
+    angles, turned = resting_orientation_angles(rotation, [*rests, start_rest])
+    if angles[:-1].min() <= SETTLE_ANGLE:
         return object_t1  # it rests (on another face, e.g. a flap of another angle on its upright)
-    _, rest_rotation, _ = nearest_resting_orientation(rotation, [start_rest])
+    rest_rotation = turned[-1]
     body_vertices = shape.vertices()
     vertices = body_vertices @ rotation.T + position
     if vertices[:, 2].min() < -SETTLE_TABLE_DEPTH:
