@@ -16,6 +16,7 @@ PoELocalPredictor "poe_local", GlobalPredictor "global", GlobalContactPredictor
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, ClassVar
 
 import numpy as np
@@ -108,13 +109,22 @@ class ProductDensity:
         return self.k < 8
 
     def run_generations(
-        self, pop: Array, fit: Array, partners: Array, masks: Array, factor: float, lower: Array, upper: Array
+        self,
+        pop: Array,
+        fit: Array,
+        partners: Array,
+        masks: Array,
+        factor: float,
+        lower: Array,
+        upper: Array,
+        table: TableTerm | None = None,
     ) -> None:
-        """differential_evolution's generations minimising -log_density, in one compiled loop
-        (same values, for a product with compiled_generations)."""
+        """differential_evolution's generations minimising -log_density (minus the table term's
+        log, if given), in one compiled loop (same values, for a product with compiled_generations)."""
         if not self.compiled_generations:
             raise ValueError("run_generations: at most 7 terms (numpy sums 8 or more pairwise)")
-        _maximise_generations(pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables())
+        tables = NO_TABLE if table is None else table.tables
+        _maximise_generations(pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables(), *tables)
 
     def kernel_tables(self) -> tuple[Array, Array, Array, Array, Array]:
         """(u^T, c, A, starts, sizes): the arguments of the compiled density after the candidates."""
@@ -326,6 +336,84 @@ def negative_log_product_density(xi: Array, u_t: Array, c: Array, a_flat: Array,
     return out
 
 
+# The table term's arguments when there is none (TableTerm.tables of no term).
+NO_TABLE = (np.zeros((0, 3)), np.zeros(3), 0.0, 0.0)
+
+
+class TableTerm:
+    """A soft floor under the object (not in the thesis): the log factor -depth^2 / (2 scale^2),
+    depth the deepest vertex of the object moved by xi below the table (z = 0), multiplied into
+    the product that PoEPredictor maximises (its table_depth_scale).
+
+    The shape experts know the ground only through the samples near a part's pose; the product
+    of a novel shape's terms often peaks at a motion that sinks it into the table (results/
+    README.md, "Where we are worse", item 11). Lifting the object out after the maximisation
+    made the rollouts worse; this term lets the maximisation pick a motion the table allows."""
+
+    def __init__(self, body_vertices: Array, pose: Array, scale: float) -> None:
+        self.body_vertices = np.ascontiguousarray(body_vertices, dtype=float)  # (V, 3)
+        self.height_row = np.ascontiguousarray(pose[2, :3], dtype=float)  # world z of a body direction
+        self.height_offset = float(pose[2, 3])
+        self.inverse_scale = 1.0 / float(scale)
+
+    @property
+    def tables(self) -> tuple[Array, Array, float, float]:
+        """The arguments of table_log_density after the candidates."""
+        return self.body_vertices, self.height_row, self.height_offset, self.inverse_scale
+
+    def log_density(self, xi: Array) -> Array:
+        """(P,) the term's log factor at candidates xi (P, 6)."""
+        return table_log_density(np.ascontiguousarray(np.atleast_2d(xi), dtype=float), *self.tables)
+
+
+@njit(cache=True)
+def table_log_density(
+    xi: Array, body_vertices: Array, height_row: Array, height_offset: float, inverse_scale: float
+) -> Array:
+    """TableTerm's log factor at candidates xi (P, 6): the world height of vertex v of the object
+    at pose B e^(xi^) is B[2,:3] . (R v + p) + B[2,3] (Appendix A.3.2); 0 where no table term."""
+    out = np.zeros(len(xi))
+    if inverse_scale == 0.0 or len(body_vertices) == 0:
+        return out
+    rot = np.empty((3, 3))
+    trans = np.empty(3)
+    for p in range(len(xi)):
+        se3_exp_into(xi[p], rot, trans)
+        # The height of R v + p is g . v + h . p with g = R^T h.
+        g0 = rot[0, 0] * height_row[0] + rot[1, 0] * height_row[1] + rot[2, 0] * height_row[2]
+        g1 = rot[0, 1] * height_row[0] + rot[1, 1] * height_row[1] + rot[2, 1] * height_row[2]
+        g2 = rot[0, 2] * height_row[0] + rot[1, 2] * height_row[1] + rot[2, 2] * height_row[2]
+        base = height_offset + trans[0] * height_row[0] + trans[1] * height_row[1] + trans[2] * height_row[2]
+        lowest = np.inf
+        for v in range(len(body_vertices)):
+            z = base + g0 * body_vertices[v, 0] + g1 * body_vertices[v, 1] + g2 * body_vertices[v, 2]
+            lowest = min(lowest, z)
+        if lowest < 0.0:
+            depth = lowest * inverse_scale
+            out[p] = -0.5 * depth * depth
+    return out
+
+
+@njit(cache=True)
+def negative_log_objective(
+    xi: Array,
+    u_t: Array,
+    c: Array,
+    a_flat: Array,
+    starts: Array,
+    sizes: Array,
+    body_vertices: Array,
+    height_row: Array,
+    height_offset: float,
+    inverse_scale: float,
+) -> Array:
+    """-log of the product density (Eq. 5.12) times the table term (TableTerm) at candidates xi."""
+    out = negative_log_product_density(xi, u_t, c, a_flat, starts, sizes)
+    if inverse_scale != 0.0:
+        out -= table_log_density(xi, body_vertices, height_row, height_offset, inverse_scale)
+    return out
+
+
 @njit(cache=True)
 def _maximise_generations(
     pop: Array,
@@ -340,11 +428,18 @@ def _maximise_generations(
     a_flat: Array,
     starts: Array,
     sizes: Array,
+    body_vertices: Array,
+    height_row: Array,
+    height_offset: float,
+    inverse_scale: float,
 ) -> None:
-    """The generations of differential evolution (Appendix C.1) on -log product density, in place."""
+    """The generations of differential evolution (Appendix C.1) on negative_log_objective, in place."""
     for gen in range(len(partners)):
         cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
-        keep_better(pop, fit, cross, negative_log_product_density(cross, u_t, c, a_flat, starts, sizes))
+        fitness = negative_log_objective(
+            cross, u_t, c, a_flat, starts, sizes, body_vertices, height_row, height_offset, inverse_scale
+        )
+        keep_better(pop, fit, cross, fitness)
 
 
 @njit(cache=True)
@@ -364,12 +459,18 @@ def _maximise_refined(
     sizes: Array,
     u: Array,
     q_sum_inv: Array,
+    body_vertices: Array,
+    height_row: Array,
+    height_offset: float,
+    inverse_scale: float,
 ) -> tuple[Array, float]:
     """PoEPredictor.maximise without modes, compiled: differential evolution from pop (Appendix
-    C.1), mean-shift refinement of its refine_members best members, and the best of the DE's
-    best and the refined members: (xi (6,), log product density)."""
-    fit = negative_log_product_density(pop, u_t, c, a_flat, starts, sizes)
-    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes)
+    C.1), mean-shift refinement of its refine_members best members (of the product alone: the
+    table term is left out of the fixed point), and the best of the DE's best and the refined
+    members: (xi (6,), log of the product times the table term)."""
+    table = (body_vertices, height_row, height_offset, inverse_scale)
+    fit = negative_log_objective(pop, u_t, c, a_flat, starts, sizes, *table)
+    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes, *table)
     best = np.argmin(fit)
     best_xi, best_value = pop[best].copy(), -fit[best]
     members = pop[np.argsort(fit)[:refine_members]]
@@ -378,7 +479,7 @@ def _maximise_refined(
     for p in range(len(members)):
         for j in range(6):
             members[p, j] = min(max(members[p, j], lower[j]), upper[j])
-    values = -negative_log_product_density(members, u_t, c, a_flat, starts, sizes)
+    values = -negative_log_objective(members, u_t, c, a_flat, starts, sizes, *table)
     for p in range(len(members)):
         if values[p] > best_value:
             best_xi, best_value = members[p].copy(), values[p]
@@ -444,7 +545,15 @@ class PoEPredictor:
     them, and those pushes, which end within the metric's 1 cm floor of their start, were most
     of Exp. 2's E_av). On the tuning pools (session 29, poe, paired per push against off) Exps.
     1-7 -0.0000 / -0.0830 +- 0.0346 / +0.0036 +- 0.0014 / -0.0282 +- 0.0177 / -0.0021 +- 0.0007
-    / -0.0001 / +0.0000 (an earlier rule lost 0.078 in Exp. 6; results/README.md); seed.
+    / -0.0001 / +0.0000 (an earlier rule lost 0.078 in Exp. 6; results/README.md);
+    table_depth_scale (m, 1 mm; None: off): the scale of TableTerm, a soft floor multiplied into
+    every step's product (not in the thesis): the product of a novel shape's experts often peaked
+    at motions that sank it into the table. On the tuning pools (session 31, poe, paired per push
+    against off) Exps. 1-7 at 1 mm +0.0000 / -0.0002 / -0.0000 / -0.0016 +- 0.0009 / -0.0004 /
+    -0.0071 +- 0.0065 / -0.0000, and the box of Exp. 5 no longer sinks (held-out predictions more
+    than 5 mm deep at some step 53 -> 0 of 200; Exp. 4's polyflaps 51 -> 51, the deepest 91 ->
+    20 mm); a stiffer floor made E_av worse (0.3 mm: Exp. 6 +0.0365 +- 0.0143), as lifting the
+    object out after the maximisation had; seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -477,6 +586,7 @@ class PoEPredictor:
         shape_max_samples: int | None = 20000,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
         release_gap: float | None = 0.01,
+        table_depth_scale: float | None = 0.001,
         seed: int = 0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
@@ -505,6 +615,7 @@ class PoEPredictor:
         self.shape_max_samples = shape_max_samples
         self.touch_tolerance = touch_tolerance
         self.release_gap = release_gap
+        self.table_depth_scale = table_depth_scale
         self.seed = seed
 
     # scikit-learn conventions.
@@ -536,6 +647,7 @@ class PoEPredictor:
         "shape_max_samples",
         "touch_tolerance",
         "release_gap",
+        "table_depth_scale",
         "seed",
     )
 
@@ -670,20 +782,32 @@ class PoEPredictor:
         return run_alone(conditioned_product(self.experts_, context))
 
     def maximise(
-        self, product: ProductDensity, rng: np.random.Generator, want_modes: bool = False, compiled: bool = True
+        self,
+        product: ProductDensity,
+        rng: np.random.Generator,
+        want_modes: bool = False,
+        compiled: bool = True,
+        table: TableTerm | None = None,
     ):
         """(best xi (6,), its log density, [(xi, log density) of other distinct modes]) by DE + mean shift.
 
-        Without modes (and for a product of at most 7 terms) all after the seeds runs as one
-        compiled kernel (_maximise_compiled), unless compiled is False."""
+        The density is the product's, times the table term's factor if one is given (the mean
+        shift refines on the product alone). Without modes (and for a product of at most 7 terms)
+        all after the seeds runs as one compiled kernel (_maximise_compiled), unless compiled is
+        False."""
         pop_size = max(int(self.population), 6)
         seeds = [np.zeros((1, 6)), product.mean_shift(np.zeros((1, 6)), 1)]
         seeds.append(product.sample(pop_size - 2 - pop_size // 4, rng))
         init = np.vstack(seeds)
         if compiled and not want_modes and product.compiled_generations:
-            return self._maximise_compiled(product, init, pop_size, rng)
+            return self._maximise_compiled(product, init, pop_size, rng, table)
+
+        def log_density(x: Array) -> Array:
+            values = product.log_density(x)
+            return values if table is None else values + table.log_density(x)
+
         result = differential_evolution(
-            lambda x: -product.log_density(x),
+            lambda x: -log_density(x),
             self.lower_,
             self.upper_,
             rng,
@@ -692,13 +816,13 @@ class PoEPredictor:
             factor=self.de_factor,
             crossover=self.de_crossover,
             initial_population=init,
-            run_generations=product.run_generations if product.compiled_generations else None,
+            run_generations=partial(product.run_generations, table=table) if product.compiled_generations else None,
         )
         order = np.argsort(result.fitness)
         members = result.population if want_modes else result.population[order[: max(self.refine_members, 1)]]
         refined = product.mean_shift(members, self.mean_shift_steps) if self.mean_shift_steps else members
         refined = np.clip(refined, self.lower_, self.upper_)
-        values = product.log_density(refined)
+        values = log_density(refined)
         candidates = np.vstack([result.x[None], refined])
         scores = np.concatenate([[-result.fun], values])
         best = int(np.argmax(scores))
@@ -715,7 +839,9 @@ class PoEPredictor:
             modes = [(candidates[i], float(scores[i])) for i in kept if i != best]
         return candidates[best], float(scores[best]), modes
 
-    def _maximise_compiled(self, product: ProductDensity, init: Array, pop_size: int, rng: np.random.Generator):
+    def _maximise_compiled(
+        self, product: ProductDensity, init: Array, pop_size: int, rng: np.random.Generator, table: TableTerm | None
+    ):
         """maximise without modes as one compiled kernel: the same draws, in the same order, as
         differential_evolution's (the uniform fill of the population, then generation_draws), and
         the same selection, refinement and choice of the best (the values to rounding: the
@@ -736,6 +862,7 @@ class PoEPredictor:
             *product.kernel_tables(),
             product.u_flat,
             product.q_sum_inv,
+            *(NO_TABLE if table is None else table.tables),
         )
         return xi, float(value), []
 
@@ -816,6 +943,7 @@ class PoEPredictor:
         in_contact = t0 > 0  # a branch starts inside the contact phase
         b = b0
         rests = start_rest = None  # the shape's resting poses and the one it starts on (release_gap)
+        shape_vertices = shape.vertices()
         for t in range(t0, len(a) - 1):
             if not in_contact:
                 in_contact = bool(rep.touching_next(shape, a[t + 1], b, self.touch_tolerance))
@@ -828,7 +956,8 @@ class PoEPredictor:
                 poses.append(b)
                 logs.append(float("nan"))
                 continue
-            xi, logp, alternatives = self.maximise(product, rng, track)
+            table = None if self.table_depth_scale is None else TableTerm(shape_vertices, b, self.table_depth_scale)
+            xi, logp, alternatives = self.maximise(product, rng, track, table=table)
             if track and alternatives:
                 alt_xi, alt_logp = max(alternatives, key=lambda m: m[1])
                 weight = float(1.0 / (1.0 + np.exp(min(logp - alt_logp, 700.0))))
@@ -866,13 +995,15 @@ class PoEPredictor:
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
         # Files written before local_inputs, linear_correction_neighbours,
-        # linear_correction_motion and release_gap existed hold the thesis' local expert, an
-        # uncorrected global expert, a correction of the full motion and no settling.
+        # linear_correction_motion, release_gap and table_depth_scale existed hold the thesis'
+        # local expert, an uncorrected global expert, a correction of the full motion, no
+        # settling and no table term.
         before = {
             "local_inputs": "patch",
             "linear_correction_neighbours": 0,
             "linear_correction_motion": "full",
             "release_gap": None,
+            "table_depth_scale": None,
         }
         predictor = cls(**{**before, **meta.get("hyper_parameters", {})})
         predictor.shape_kind_ = str(meta["shape_kind"])

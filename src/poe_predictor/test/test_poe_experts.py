@@ -20,7 +20,7 @@ from poe_predictor.experts import (
     body_twists_of,
 )
 from poe_predictor.kde import ConditionalKDE, WeightedSamples, kde_log_density, rule_of_thumb_bandwidths
-from poe_predictor.product_of_experts import PoEPredictor, ProductDensity, _moved_by_twist, moved_pose
+from poe_predictor.product_of_experts import PoEPredictor, ProductDensity, TableTerm, _moved_by_twist, moved_pose
 from poe_predictor.reductions import exp_shifted_in_place
 from poe_predictor.synthetic_pushes import generate_pushes
 from pushcell_common import rigid_body as rb
@@ -472,6 +472,48 @@ def test_the_compiled_maximisation_is_the_python_one():
         assert fast[1] == pytest.approx(slow[1], rel=1e-12)
         assert fast[1] == pytest.approx(product.log_density(fast[0])[0], rel=1e-12)
         assert fast[1] > product.log_density(np.zeros((1, 6)))[0]
+
+
+def test_the_table_term_is_the_squared_depth_of_the_lowest_vertex():
+    # TableTerm: -depth^2 / (2 scale^2) of the deepest vertex of the shape at B e^(xi^), 0 above the
+    # table; checked against the vertices moved by the numpy transforms.
+    rng = np.random.default_rng(3)
+    shape = ObjectShape.standard_polyflap()
+    pose = rb.make_transform(rb.so3_exp(rng.normal(size=3) * 0.3), [0.4, 0.1, 0.02])
+    term = TableTerm(shape.vertices(), pose, 0.002)
+    xi = rng.normal(size=(64, 6)) * np.array([0.02, 0.02, 0.02, 0.3, 0.3, 0.3])
+    moved = pose @ np.stack([rb.se3_exp(x) for x in xi])
+    heights = np.einsum("pij,vj->pvi", moved[:, :3, :3], shape.vertices())[..., 2] + moved[:, None, 2, 3]
+    depth = np.maximum(-heights.min(axis=1), 0.0)
+    expected = -0.5 * (depth / 0.002) ** 2
+    assert (depth > 0).any() and (depth == 0).any()
+    np.testing.assert_allclose(term.log_density(xi), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_the_maximisation_with_a_table_term_keeps_the_object_out_of_the_table():
+    # A product whose peak sinks a resting flap 1 cm into the table: with the table term the
+    # maximisation lifts the motion out of it (compiled and numpy paths alike), without it not.
+    shape = ObjectShape.standard_polyflap()
+    rests = shape.stable_resting_poses()
+    pose = rests[0].copy()
+    pose[2, 3] -= (shape.vertices() @ pose[:3, :3].T + pose[:3, 3])[:, 2].min()  # on the table
+    sink = np.linalg.solve(rb.adjoint(pose), np.array([0.01, 0.0, -0.01, 0.0, 0.0, 0.0]))  # world down
+    conditional = WeightedSamples(sink[None], np.ones(1), np.array([0.004, 0.004, 0.004, 0.05, 0.05, 0.05]))
+    product = ProductDensity([ExpertTerm(np.eye(6), conditional)])
+    predictor = PoEPredictor(seed=1)
+    predictor.lower_, predictor.upper_ = np.full(6, -0.03), np.full(6, 0.03)
+
+    def depth(xi):
+        moved = pose @ rb.se3_exp(xi)
+        return -(shape.vertices() @ moved[:3, :3].T + moved[:3, 3])[:, 2].min()
+
+    free = predictor.maximise(product, np.random.default_rng(0))
+    assert depth(free[0]) > 0.008
+    table = TableTerm(shape.vertices(), pose, 0.001)
+    for compiled in (True, False):
+        held, value, _ = predictor.maximise(product, np.random.default_rng(0), compiled=compiled, table=table)
+        assert depth(held) < 0.003
+        assert value == pytest.approx(product.log_density(held)[0] + table.log_density(held)[0], rel=1e-9)
 
 
 def test_sampling_a_product_draws_each_term_in_turn():
