@@ -124,7 +124,7 @@ class ProductDensity:
         if not self.compiled_generations:
             raise ValueError("run_generations: at most 7 terms (numpy sums 8 or more pairwise)")
         tables = NO_TABLE if table is None else table.tables
-        _maximise_generations(pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables(), *tables)
+        _maximise_generations(pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables(), tables)
 
     def kernel_tables(self) -> tuple[Array, Array, Array, Array, Array]:
         """(u^T, c, A, starts, sizes): the arguments of the compiled density after the candidates."""
@@ -358,7 +358,7 @@ class TableTerm:
 
     @property
     def tables(self) -> tuple[Array, Array, float, float]:
-        """The arguments of table_log_density after the candidates."""
+        """The arguments of table_log_density after the candidates (the compiled maximisation's table)."""
         return self.body_vertices, self.height_row, self.height_offset, self.inverse_scale
 
     def log_density(self, xi: Array) -> Array:
@@ -396,21 +396,13 @@ def table_log_density(
 
 @njit(cache=True)
 def negative_log_objective(
-    xi: Array,
-    u_t: Array,
-    c: Array,
-    a_flat: Array,
-    starts: Array,
-    sizes: Array,
-    body_vertices: Array,
-    height_row: Array,
-    height_offset: float,
-    inverse_scale: float,
+    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, table: tuple
 ) -> Array:
-    """-log of the product density (Eq. 5.12) times the table term (TableTerm) at candidates xi."""
+    """-log of the product density (Eq. 5.12) times the table term at candidates xi; table is
+    TableTerm.tables (NO_TABLE: none)."""
     out = negative_log_product_density(xi, u_t, c, a_flat, starts, sizes)
-    if inverse_scale != 0.0:
-        out -= table_log_density(xi, body_vertices, height_row, height_offset, inverse_scale)
+    if table[3] != 0.0:
+        out -= table_log_density(xi, table[0], table[1], table[2], table[3])
     return out
 
 
@@ -428,18 +420,12 @@ def _maximise_generations(
     a_flat: Array,
     starts: Array,
     sizes: Array,
-    body_vertices: Array,
-    height_row: Array,
-    height_offset: float,
-    inverse_scale: float,
+    table: tuple,
 ) -> None:
     """The generations of differential evolution (Appendix C.1) on negative_log_objective, in place."""
     for gen in range(len(partners)):
         cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
-        fitness = negative_log_objective(
-            cross, u_t, c, a_flat, starts, sizes, body_vertices, height_row, height_offset, inverse_scale
-        )
-        keep_better(pop, fit, cross, fitness)
+        keep_better(pop, fit, cross, negative_log_objective(cross, u_t, c, a_flat, starts, sizes, table))
 
 
 @njit(cache=True)
@@ -459,18 +445,14 @@ def _maximise_refined(
     sizes: Array,
     u: Array,
     q_sum_inv: Array,
-    body_vertices: Array,
-    height_row: Array,
-    height_offset: float,
-    inverse_scale: float,
+    table: tuple,
 ) -> tuple[Array, float]:
     """PoEPredictor.maximise without modes, compiled: differential evolution from pop (Appendix
     C.1), mean-shift refinement of its refine_members best members (of the product alone: the
     table term is left out of the fixed point), and the best of the DE's best and the refined
     members: (xi (6,), log of the product times the table term)."""
-    table = (body_vertices, height_row, height_offset, inverse_scale)
-    fit = negative_log_objective(pop, u_t, c, a_flat, starts, sizes, *table)
-    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes, *table)
+    fit = negative_log_objective(pop, u_t, c, a_flat, starts, sizes, table)
+    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes, table)
     best = np.argmin(fit)
     best_xi, best_value = pop[best].copy(), -fit[best]
     members = pop[np.argsort(fit)[:refine_members]]
@@ -479,7 +461,7 @@ def _maximise_refined(
     for p in range(len(members)):
         for j in range(6):
             members[p, j] = min(max(members[p, j], lower[j]), upper[j])
-    values = -negative_log_objective(members, u_t, c, a_flat, starts, sizes, *table)
+    values = -negative_log_objective(members, u_t, c, a_flat, starts, sizes, table)
     for p in range(len(members)):
         if values[p] > best_value:
             best_xi, best_value = members[p].copy(), values[p]
@@ -862,7 +844,7 @@ class PoEPredictor:
             *product.kernel_tables(),
             product.u_flat,
             product.q_sum_inv,
-            *(NO_TABLE if table is None else table.tables),
+            NO_TABLE if table is None else table.tables,
         )
         return xi, float(value), []
 
