@@ -348,7 +348,8 @@ class TableTerm:
     The shape experts know the ground only through the samples near a part's pose; the product
     of a novel shape's terms often peaks at a motion that sinks it into the table (results/
     README.md, "Where we are worse", item 11). Lifting the object out after the maximisation
-    made the rollouts worse; this term lets the maximisation pick a motion the table allows."""
+    made the rollouts worse; this term lets the maximisation pick a motion the table allows. Off
+    by default: it did not lower E_av either (PoEPredictor's docstring)."""
 
     def __init__(self, body_vertices: Array, pose: Array, scale: float) -> None:
         self.body_vertices = np.ascontiguousarray(body_vertices, dtype=float)  # (V, 3)
@@ -528,14 +529,19 @@ class PoEPredictor:
     of Exp. 2's E_av). On the tuning pools (session 29, poe, paired per push against off) Exps.
     1-7 -0.0000 / -0.0830 +- 0.0346 / +0.0036 +- 0.0014 / -0.0282 +- 0.0177 / -0.0021 +- 0.0007
     / -0.0001 / +0.0000 (an earlier rule lost 0.078 in Exp. 6; results/README.md);
-    table_depth_scale (m, 1 mm; None: off): the scale of TableTerm, a soft floor multiplied into
-    every step's product (not in the thesis): the product of a novel shape's experts often peaked
-    at motions that sank it into the table. On the tuning pools (session 31, poe, paired per push
-    against off) Exps. 1-7 at 1 mm +0.0000 / -0.0002 / -0.0000 / -0.0016 +- 0.0009 / -0.0004 /
-    -0.0071 +- 0.0065 / -0.0000, and the box of Exp. 5 no longer sinks (held-out predictions more
-    than 5 mm deep at some step 53 -> 0 of 200; Exp. 4's polyflaps 51 -> 51, the deepest 91 ->
-    20 mm); a stiffer floor made E_av worse (0.3 mm: Exp. 6 +0.0365 +- 0.0143), as lifting the
-    object out after the maximisation had; seed.
+    table_depth_scale (m, None: off, the default): the scale of TableTerm, a soft floor
+    multiplied into every step's product (not in the thesis; the product of a novel shape's
+    experts often peaks at motions that sink it into the table). Measured in session 31 (poe,
+    paired per push against off): at 1 mm on the tuning pools Exps. 1-7 +0.0000 / -0.0002 /
+    -0.0000 / -0.0016 +- 0.0009 / -0.0004 / -0.0071 +- 0.0065 / -0.0000, and the box of Exp. 5
+    no longer sank (held-out predictions more than 5 mm deep at some step 53 -> 0 of 200; Exp.
+    4's polyflaps 51 -> 51, the deepest 91 -> 20 mm: there the local expert pulls the object
+    down about 0.13 mm a step, which a 1 mm floor balances only some 15 mm deep); but on the
+    experiment pools (`all`, results/run31) Exp. 4 +0.0105 +- 0.0106, Exp. 5 +0.0022 +- 0.0009,
+    Exps. 1-3, 6-9 within +-0.0011. A stiffer floor was worse (0.3 mm: Exp. 6 +0.0365 +-
+    0.0143 on the tuning pools), as lifting the object out after the maximisation had been.
+    Kept off: the sunk poses cost the metric less than the motions the floor puts in their
+    place; seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -568,7 +574,7 @@ class PoEPredictor:
         shape_max_samples: int | None = 20000,
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
         release_gap: float | None = 0.01,
-        table_depth_scale: float | None = 0.001,
+        table_depth_scale: float | None = None,
         seed: int = 0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
