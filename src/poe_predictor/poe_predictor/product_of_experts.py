@@ -504,14 +504,16 @@ class PoEPredictor:
     (mixed-nominal-1) with 200 training trials: global E_av 0.257 / 0.229 / 0.193 / 0.170 / 0.176
     at bandwidth_scale 1.0 / 0.4 / 0.2 / 0.1 / 0.07 (the simulated pushes are deterministic, so a
     narrow, almost nearest-neighbour kernel wins); with it, local_bandwidth_scale 1.0 (E_av 0.176)
-    beat 0.3 and 3.0, and shape_bandwidth_scale 12 beat 4. bandwidth_scale was re-tuned in
-    session 27 on simulation version 7 with 1000 training trials (the experiments' size), on
-    tuning pools independent of every experiment pool (training seed 11, held-out seed 12): poe
-    E_av at 0.1 / 0.07 / 0.05 / 0.04 on Exp.-1-like pushes (300 held out) 0.082 / 0.079 / 0.064 /
-    0.074, Exp. 6 (300) 0.233 / 0.185 / 0.192 / 0.178, Exp. 3 (200) 0.266 / 0.232 / 0.207 / 0.208;
-    at 0.1 / 0.05 Exp. 2 0.288 / 0.289, Exp. 4 0.409 / 0.413, Exp. 5 0.162 / 0.160, Exp. 7
-    0.199 / 0.201; the global expert alone 0.085 / 0.065 (Exp. 1), 0.260 / 0.209 (Exp. 6); so
-    0.05 (results/README.md, session 27). Separate scales per expert are a
+    beat 0.3 and 3.0, and shape_bandwidth_scale 12 beat 4 (session 31, version 7, the tuning
+    pools below: local_bandwidth_scale 0.5 / 2.0 against 1.0, poe, Exp. 4 +0.060 / -0.033,
+    Exp. 5 -0.007 / +0.089, Exp. 7 -0.024 / +0.013: no scale better in every experiment).
+    bandwidth_scale was re-tuned in session 27 on simulation version 7 with 1000 training trials
+    (the experiments' size), on tuning pools independent of every experiment pool (training seed
+    11, held-out seed 12): poe E_av at 0.1 / 0.07 / 0.05 / 0.04 on Exp.-1-like pushes (300 held
+    out) 0.082 / 0.079 / 0.064 / 0.074, Exp. 6 (300) 0.233 / 0.185 / 0.192 / 0.178, Exp. 3 (200)
+    0.266 / 0.232 / 0.207 / 0.208; at 0.1 / 0.05 Exp. 2 0.288 / 0.289, Exp. 4 0.409 / 0.413, Exp. 5
+    0.162 / 0.160, Exp. 7 0.199 / 0.201; the global expert alone 0.085 / 0.065 (Exp. 1), 0.260 /
+    0.209 (Exp. 6); so 0.05 (results/README.md, session 27). Separate scales per expert are a
     deviation from the thesis' one hand-tuned scale; local_motion ("full", the thesis and
     default, "translation" or "normal": which part of the contact patch's motion the local
     expert models; see experts.LocalExpert); local_inputs ("lever", the default, or "patch", the
