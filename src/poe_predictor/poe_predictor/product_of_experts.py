@@ -372,10 +372,8 @@ def table_log_density(
     xi: Array, body_vertices: Array, height_row: Array, height_offset: float, inverse_scale: float
 ) -> Array:
     """TableTerm's log factor at candidates xi (P, 6): the world height of vertex v of the object
-    at pose B e^(xi^) is B[2,:3] . (R v + p) + B[2,3] (Appendix A.3.2); 0 where no table term."""
+    at pose B e^(xi^) is B[2,:3] . (R v + p) + B[2,3] (Appendix A.3.2)."""
     out = np.zeros(len(xi))
-    if inverse_scale == 0.0 or len(body_vertices) == 0:
-        return out
     rot = np.empty((3, 3))
     trans = np.empty(3)
     for p in range(len(xi)):
