@@ -251,6 +251,8 @@ GLOBAL_CORRECTION_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "planar": (0, 1, 5)}
 LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "translation": (0, 1, 2), "normal": (2,)}
 # Inputs of a local expert: the patch relation alone (the thesis) or with the lever arm.
 LOCAL_INPUTS = ("patch", "lever")
+# Orientation of the local patch frames: the surface's (the thesis) or turned upright.
+LOCAL_FRAMES = ("patch", "upright")
 
 
 class LocalExpert(Expert):
@@ -278,14 +280,33 @@ class LocalExpert(Expert):
     session-6 run against session 5's with the same widening): Exp. 5 poe 0.243 -> 0.178, Exp. 3
     0.324 -> 0.304, physics_poe Exp. 4 0.480 -> 0.354 and Exp. 8 0.258 -> 0.183; Exp. 1
     0.168 -> 0.172, Exp. 2 0.384 -> 0.393, physics_poe Exp. 9 0.321 -> 0.342.
+
+    frame: "patch" (the thesis, the default here) or "upright" (a deviation, PoEPredictor's
+    default: on faces within 60 degrees of vertical the patch frames' z is the normal's
+    horizontal part, so x is the world up; representation.local_frames). A novel flap's tilted
+    face then gets the frame an upright face has, and motions learned on upright faces keep
+    gravity's directions on it (measured: PoEPredictor's docstring).
     """
 
     name = "local"
 
-    def __init__(self, kde: ConditionalKDE | None = None, motion: str = "full", inputs: str = "lever") -> None:
+    def __init__(
+        self, kde: ConditionalKDE | None = None, motion: str = "full", inputs: str = "lever", frame: str = "patch"
+    ) -> None:
         super().__init__(kde)
         self.motion = motion
         self.inputs = inputs
+        self.frame = frame
+
+    @property
+    def frame(self) -> str:
+        return self._frame
+
+    @frame.setter
+    def frame(self, value: str) -> None:
+        if value not in LOCAL_FRAMES:
+            raise ValueError(f"frame: expected one of {sorted(LOCAL_FRAMES)}, got {value!r}")
+        self._frame = value
 
     @property
     def inputs(self) -> str:
@@ -322,6 +343,7 @@ class LocalExpert(Expert):
             halves,
             _center_of_mass(context.shape),
             self.inputs == "lever",
+            self.frame == "upright",
             self._unmodelled_mask,
         )
         if not ok:
@@ -329,12 +351,12 @@ class LocalExpert(Expert):
         return y[None], motion_map[None]
 
     def features(self, shape, b, a, a1):
-        lf = rep.local_frames(shape, a, a1, b)
+        lf = rep.local_frames(shape, a, a1, b, upright=self.frame == "upright")
         rot_al_t = np.swapaxes(lf.a_l[:, :3, :3], -1, -2)
         motion = (rot_al_t @ (a1[:, :3, 3] - a[:, :3, 3])[..., None])[..., 0]
         parts = [lf.gap[:, None], motion]
         if self.inputs == "lever":
-            normal = lf.b_l_in_b[:, None, :3, 2]  # (N, 1, 3), in B
+            normal = lf.normal[:, None]  # (N, 1, 3), in B
             up_dot_normal = (normal @ b[:, 2, :3, None])[:, 0]  # world up in B is row 2 of B's rotation
             rot_bl_t = np.swapaxes(lf.b_l_in_b[:, :3, :3], -1, -2)
             com = (rot_bl_t @ (shape.center_of_mass() - lf.b_l_in_b[:, :3, 3])[..., None])[..., 0]
@@ -410,6 +432,7 @@ def _local_step_features(
     halves: Array,
     com: Array,
     lever: bool,
+    upright: bool,
     unmodelled: Array,
 ) -> tuple[Array, Array, bool]:
     """LocalExpert.features for one step, compiled: (Y (4,) or (8,), the motion map
@@ -453,6 +476,12 @@ def _local_step_features(
     normal = offset / max(length, 1e-12)
     if best_d < 0:
         normal = -normal
+    z_axis = normal
+    if upright:  # rep.local_frames(upright=True)
+        horizontal = normal - np.sum(normal * up) * up
+        size = np.sqrt(horizontal[0] ** 2 + horizontal[1] ** 2 + horizontal[2] ** 2)
+        if size >= rep.UPRIGHT_MIN_HORIZONTAL:
+            z_axis = horizontal / size
     # Tangent x: up, else the finger's motion, else body x, else body y, projected on the patch.
     x_axis = np.zeros(3)
     for c in range(4):
@@ -463,16 +492,16 @@ def _local_step_features(
         else:
             candidate = np.zeros(3)
             candidate[c - 2] = 1.0
-        tangent = candidate - np.sum(candidate * normal) * normal
+        tangent = candidate - np.sum(candidate * z_axis) * z_axis
         size = np.sqrt(tangent[0] ** 2 + tangent[1] ** 2 + tangent[2] ** 2)
         if size > 1e-9:
             x_axis = tangent / max(size, 1e-12)
             break
-    y_axis = np.cross(normal, x_axis)
-    rot_bl = np.empty((3, 3))  # T^{B,B^l}: columns x, y, normal; origin at the closest point
-    rot_bl[:, 0], rot_bl[:, 1], rot_bl[:, 2] = x_axis, y_axis, normal
-    rot_al = np.empty((3, 3))  # T^{B,A^l}: x, -y, -normal
-    rot_al[:, 0], rot_al[:, 1], rot_al[:, 2] = x_axis, -y_axis, -normal
+    y_axis = np.cross(z_axis, x_axis)
+    rot_bl = np.empty((3, 3))  # T^{B,B^l}: columns x, y, z; origin at the closest point
+    rot_bl[:, 0], rot_bl[:, 1], rot_bl[:, 2] = x_axis, y_axis, z_axis
+    rot_al = np.empty((3, 3))  # T^{B,A^l}: x, -y, -z
+    rot_al[:, 0], rot_al[:, 1], rot_al[:, 2] = x_axis, -y_axis, -z_axis
     # Eq. 5.8a: the finger's translation in A^l (world rotation of A^l = R rot_al), from it in B.
     finger_in_al = _transposed_times(rot_al, motion)
     y = np.empty(8 if lever else 4)

@@ -516,7 +516,14 @@ class PoEPredictor:
     default, "translation" or "normal": which part of the contact patch's motion the local
     expert models; see experts.LocalExpert); local_inputs ("lever", the default, or "patch", the
     thesis: whether the local expert also sees the centre of mass and the tilt of the patch; see
-    experts.LocalExpert); local_max_neighbours and
+    experts.LocalExpert); local_frame ("upright", the default since session 32, or "patch", the
+    thesis: the orientation of the local patch frames, see experts.LocalExpert and
+    representation.local_frames; upright turns the frame of a face within 60 degrees of vertical
+    so that its z is horizontal and its x the world up, and the motions learned on the training
+    flap's upright faces keep gravity's directions on a novel flap's tilted ones. On the tuning
+    pools, session 32, poe paired per push against "patch": Exps. 1-7 +0.0094 +- 0.0100 /
+    -0.0128 +- 0.0158 / -0.0087 +- 0.0062 / -0.0381 +- 0.0084 / -0.0026 +- 0.0007 / -0.0042 +-
+    0.0045 / +0.0004 +- 0.0005); local_max_neighbours and
     shape_max_neighbours override max_neighbours for those experts;
     max_samples (cap per expert, None = all); shape_max_samples (cap of each shape expert: its
     4-D inputs are well covered by fewer samples, and many tied at-rest inputs slow the k-d tree);
@@ -567,6 +574,7 @@ class PoEPredictor:
         local_bandwidth_scale: float = 1.0,
         local_motion: str = "full",
         local_inputs: str = "lever",
+        local_frame: str = "upright",
         shape_bandwidth_scale: float = 12.0,
         local_max_neighbours: int | None = 256,
         shape_max_neighbours: int | None = None,
@@ -596,6 +604,7 @@ class PoEPredictor:
         self.local_bandwidth_scale = local_bandwidth_scale
         self.local_motion = local_motion
         self.local_inputs = local_inputs
+        self.local_frame = local_frame
         self.shape_bandwidth_scale = shape_bandwidth_scale
         self.local_max_neighbours = local_max_neighbours
         self.shape_max_neighbours = shape_max_neighbours
@@ -628,6 +637,7 @@ class PoEPredictor:
         "local_bandwidth_scale",
         "local_motion",
         "local_inputs",
+        "local_frame",
         "shape_bandwidth_scale",
         "local_max_neighbours",
         "shape_max_neighbours",
@@ -678,6 +688,7 @@ class PoEPredictor:
                 expert.kde.bandwidth_scale = self.local_bandwidth_scale
                 expert.motion = self.local_motion
                 expert.inputs = self.local_inputs
+                expert.frame = self.local_frame
                 if self.local_max_neighbours is not None:
                     expert.kde.max_neighbours = self.local_max_neighbours
         return experts
@@ -982,12 +993,13 @@ class PoEPredictor:
     def from_state(cls, arrays: dict[str, Array], meta: dict) -> PoEPredictor:
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
-        # Files written before local_inputs, linear_correction_neighbours,
+        # Files written before local_inputs, local_frame, linear_correction_neighbours,
         # linear_correction_motion, release_gap and table_depth_scale existed hold the thesis'
         # local expert, an uncorrected global expert, a correction of the full motion, no
         # settling and no table term.
         before = {
             "local_inputs": "patch",
+            "local_frame": "patch",
             "linear_correction_neighbours": 0,
             "linear_correction_motion": "full",
             "release_gap": None,

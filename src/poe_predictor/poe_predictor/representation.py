@@ -250,7 +250,8 @@ class LocalFrames:
 
     a_l, b_l: world poses T^{I,A^l_t}, T^{I,B^l_t} (...,4,4); b_l_in_b: T^{B,B^l} (...,4,4);
     gap: distance between the surface patches (m, < 0 penetrating), so that T^{A^l,B^l} is a
-    translation by gap along z of A^l combined with a half turn about x (Eq. 5.9).
+    translation by gap along z of A^l combined with a half turn about x (Eq. 5.9); normal: the
+    outward surface normal at the patch in B (...,3), z of B^l unless the frames are upright.
     """
 
     a_l: Array
@@ -258,6 +259,12 @@ class LocalFrames:
     b_l_in_b: Array
     a_l_in_b: Array
     gap: Array
+    normal: Array
+
+
+# local_frames(upright=True): a patch whose normal has at least this horizontal part (a face
+# within 60 degrees of vertical) gets a frame with a horizontal z; flatter patches keep theirs.
+UPRIGHT_MIN_HORIZONTAL = 0.5
 
 
 def _normalise(v: Array) -> tuple[Array, Array]:
@@ -274,7 +281,9 @@ def _sdf_gradient(shape: ObjectShape, points: Array, eps: float = 1e-5) -> Array
     return _normalise(np.stack(grads, axis=-1))[0]
 
 
-def local_frames(shape: ObjectShape, finger_t: Array, finger_t1: Array, object_t: Array) -> LocalFrames:
+def local_frames(
+    shape: ObjectShape, finger_t: Array, finger_t1: Array, object_t: Array, upright: bool = False
+) -> LocalFrames:
     """Local frames A^l_t (finger patch) and B^l_t (object patch) at the closest points (Fig. 5.8).
 
     B^l: origin at the object surface point closest to the finger sphere centre, z along the
@@ -285,6 +294,13 @@ def local_frames(shape: ObjectShape, finger_t: Array, finger_t1: Array, object_t
     projection vanishes, i.e. on horizontal faces), so the patch frames are defined by the
     geometry, gravity and the action only, not by the object's identity. Vectorised over
     leading dims; finger_t, finger_t1, object_t are (...,4,4).
+
+    upright (a deviation from the thesis, LocalExpert's frame="upright"): on a patch whose normal
+    has a horizontal part of at least UPRIGHT_MIN_HORIZONTAL, z of both frames is that horizontal
+    part (normalised) instead of the normal, so x is the world up and a tilted face's frame is
+    the one a vertical face at the same place would have: what the patch does is then learned
+    in gravity's frame, the same on a flap leaning by 30 degrees as on an upright one. The gap
+    and the origins stay the true surface's.
     """
     a_t = as_matrices(finger_t)
     a_t1 = as_matrices(finger_t1)
@@ -301,23 +317,29 @@ def local_frames(shape: ObjectShape, finger_t: Array, finger_t1: Array, object_t
     degenerate = length < 1e-9
     if np.any(degenerate):
         normal = np.where(degenerate[..., None], _sdf_gradient(shape, centre), normal)
+    z_axis = normal
+    if upright:
+        horizontal, size = _normalise(normal - np.sum(normal * up, axis=-1, keepdims=True) * up)
+        z_axis = np.where((size >= UPRIGHT_MIN_HORIZONTAL)[..., None], horizontal, normal)
     x_axis = np.zeros_like(normal)
     x_set = np.zeros(normal.shape[:-1], dtype=bool)
     ex, ey = np.broadcast_to([1.0, 0.0, 0.0], motion.shape), np.broadcast_to([0.0, 1.0, 0.0], motion.shape)
     fallbacks = (up, motion, ex, ey)
     for candidate in fallbacks:
-        tangent = candidate - np.sum(candidate * normal, axis=-1, keepdims=True) * normal
+        tangent = candidate - np.sum(candidate * z_axis, axis=-1, keepdims=True) * z_axis
         unit, size = _normalise(tangent)
         ok = (size > 1e-9) & ~x_set
         x_axis = np.where(ok[..., None], unit, x_axis)
         x_set |= ok
-    y_axis = np.cross(normal, x_axis)
-    rot_bl = np.stack([x_axis, y_axis, normal], axis=-1)
+    y_axis = np.cross(z_axis, x_axis)
+    rot_bl = np.stack([x_axis, y_axis, z_axis], axis=-1)
     b_l_in_b = rb.make_transform(rot_bl, closest)
-    rot_al = np.stack([x_axis, -y_axis, -normal], axis=-1)
+    rot_al = np.stack([x_axis, -y_axis, -z_axis], axis=-1)
     a_l_in_b = rb.make_transform(rot_al, centre - FINGER_SPHERE_RADIUS * normal)
     gap = signed - FINGER_SPHERE_RADIUS
-    return LocalFrames(a_l=b_t @ a_l_in_b, b_l=b_t @ b_l_in_b, b_l_in_b=b_l_in_b, a_l_in_b=a_l_in_b, gap=gap)
+    return LocalFrames(
+        a_l=b_t @ a_l_in_b, b_l=b_t @ b_l_in_b, b_l_in_b=b_l_in_b, a_l_in_b=a_l_in_b, gap=gap, normal=normal
+    )
 
 
 # Shape-contact frames (Sec. 5.3.2, Fig. 5.14).

@@ -305,6 +305,40 @@ def test_local_frames_at_closest_points():
     assert rep.touching_next(shape, rb.make_transform(np.eye(3), [0.0, -0.066, 0.05]), b, tolerance=0.003)
 
 
+def test_upright_local_frames_turn_a_tilted_face_upright_and_keep_flat_ones():
+    # The box tilted by 25 degrees about x: its -y face leans back. The upright frame's z is the
+    # normal's horizontal part and x the world up; the gap, the origins and the true normal stay.
+    shape = ObjectShape("box", (0.1, 0.1, 0.1), 0.1)
+    tilt = rb.so3_exp(np.array([np.radians(25.0), 0.0, 0.0]))
+    b = rb.make_transform(tilt, [0.0, 0.0, 0.1])
+    face_point = b[:3, :3] @ [0.0, -0.05, 0.0] + b[:3, 3]
+    normal_w = b[:3, :3] @ [0.0, -1.0, 0.0]
+    a = rb.make_transform(np.eye(3), face_point + (0.015 + 0.01) * normal_w)
+    a1 = rb.make_transform(np.eye(3), a[:3, 3] + [0.0, 0.002, 0.0])
+    patch = rep.local_frames(shape, a, a1, b)
+    upright = rep.local_frames(shape, a, a1, b, upright=True)
+    assert np.allclose(patch.b_l[:3, 2], normal_w)
+    horizontal = np.array([normal_w[0], normal_w[1], 0.0]) / np.linalg.norm(normal_w[:2])
+    assert np.allclose(upright.b_l[:3, 2], horizontal)
+    assert np.allclose(upright.b_l[:3, 0], [0.0, 0.0, 1.0])
+    assert np.allclose(upright.a_l[:3, 2], -horizontal)
+    assert upright.gap == pytest.approx(patch.gap) and upright.gap == pytest.approx(0.01)
+    assert np.allclose(upright.b_l[:3, 3], patch.b_l[:3, 3]) and np.allclose(upright.a_l[:3, 3], patch.a_l[:3, 3])
+    assert np.allclose(upright.normal, patch.normal)
+    # The lid (its normal 25 degrees from vertical: a horizontal part of 0.42) keeps its frame.
+    above = rb.make_transform(np.eye(3), b[:3, :3] @ [0.0, 0.0, 0.05 + 0.015 + 0.01] + b[:3, 3])
+    lid_patch = rep.local_frames(shape, above, above, b)
+    lid_upright = rep.local_frames(shape, above, above, b, upright=True)
+    assert np.allclose(lid_upright.b_l, lid_patch.b_l)
+    # An upright face: the same frames either way.
+    straight = rb.make_transform(np.eye(3), [0.0, 0.0, 0.05])
+    finger = rb.make_transform(np.eye(3), [0.0, -0.075, 0.05])
+    assert np.allclose(
+        rep.local_frames(shape, finger, finger, straight, upright=True).b_l,
+        rep.local_frames(shape, finger, finger, straight).b_l,
+    )
+
+
 def test_product_rejects_a_motion_one_expert_forbids():
     # Fig. 5.9: the global expert allows two motions A and B equally; the local expert allows
     # A and C but forbids B. The product's maximum is A; B gets a far lower density.
@@ -347,13 +381,13 @@ def test_product_density_is_the_sum_of_its_terms_mixture_densities():
     np.testing.assert_allclose(product.log_density(xi[3]), product.log_density(xi)[3:4], rtol=1e-14)
 
 
-@pytest.mark.parametrize("inputs", ["lever", "patch"])
-def test_the_compiled_local_step_is_the_vectorised_local_features(inputs):
+@pytest.mark.parametrize(("inputs", "frame"), [("lever", "patch"), ("patch", "patch"), ("lever", "upright")])
+def test_the_compiled_local_step_is_the_vectorised_local_features(inputs, frame):
     # LocalExpert.prepare's single-step kernel against features() (used for training), on random
     # poses of a polyflap and a box with the finger outside, touching and inside the object.
     rng = np.random.default_rng(14)
     for shape in (ObjectShape.standard_polyflap(), ObjectShape("box", (0.1, 0.08, 0.06), 0.1)):
-        expert = LocalExpert(ConditionalKDE(), motion="normal", inputs=inputs)
+        expert = LocalExpert(ConditionalKDE(), motion="normal", inputs=inputs, frame=frame)
         unmodelled = np.isin(np.arange(6), expert._unmodelled)
         for _ in range(200):
             b = rb.make_transform(
@@ -365,7 +399,7 @@ def test_the_compiled_local_step_is_the_vectorised_local_features(inputs):
             y, maps = expert.features(shape, b[None], a[None], a1[None])
             tables = _plate_tables(shape)
             y_step, map_step, ok = _local_step_features(
-                b, a, a1, *tables, _center_of_mass(shape), inputs == "lever", unmodelled
+                b, a, a1, *tables, _center_of_mass(shape), inputs == "lever", frame == "upright", unmodelled
             )
             assert ok
             np.testing.assert_allclose(y_step, y[0, 0], rtol=0, atol=1e-12)
@@ -374,7 +408,7 @@ def test_the_compiled_local_step_is_the_vectorised_local_features(inputs):
     shape = ObjectShape("box", (0.1, 0.08, 0.06), 0.1)
     on_face = rb.make_transform(np.eye(3), [0.05, 0.0, 0.0])
     assert not _local_step_features(
-        np.eye(4), on_face, on_face, *_plate_tables(shape), _center_of_mass(shape), True, unmodelled
+        np.eye(4), on_face, on_face, *_plate_tables(shape), _center_of_mass(shape), True, False, unmodelled
     )[2]
 
 
