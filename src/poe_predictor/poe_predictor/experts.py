@@ -344,6 +344,7 @@ class LocalExpert(Expert):
             _center_of_mass(context.shape),
             self.inputs == "lever",
             self.frame == "upright",
+            rep.UPRIGHT_MIN_HORIZONTAL,
             self._unmodelled_mask,
         )
         if not ok:
@@ -433,12 +434,15 @@ def _local_step_features(
     com: Array,
     lever: bool,
     upright: bool,
+    min_horizontal: float,
     unmodelled: Array,
 ) -> tuple[Array, Array, bool]:
     """LocalExpert.features for one step, compiled: (Y (4,) or (8,), the motion map
     Ad_{(T^{B,B^l})^-1} (6,6) with unmodelled rows zeroed, ok). rep.local_frames and
     ObjectShape.closest_surface_points written out for one point; ok is False where the finger's
-    centre lies on the surface (the normal is then the distance field's gradient: use features())."""
+    centre lies on the surface (the normal is then the distance field's gradient: use features()).
+    upright, min_horizontal: rep.local_frames' upright and rep.UPRIGHT_MIN_HORIZONTAL (an argument,
+    not a global: numba's cache would keep a global of another module as it was compiled)."""
     r = b[:3, :3]
     # Finger centre and translation in B; world up in B (row 2 of R).
     centre = _transposed_times(r, a[:3, 3] - b[:3, 3])
@@ -480,7 +484,7 @@ def _local_step_features(
     if upright:  # rep.local_frames(upright=True)
         horizontal = normal - np.sum(normal * up) * up
         size = np.sqrt(horizontal[0] ** 2 + horizontal[1] ** 2 + horizontal[2] ** 2)
-        if size >= rep.UPRIGHT_MIN_HORIZONTAL:
+        if size >= min_horizontal:
             z_axis = horizontal / size
     # Tangent x: up, else the finger's motion, else body x, else body y, projected on the patch.
     x_axis = np.zeros(3)

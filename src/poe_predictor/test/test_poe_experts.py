@@ -399,7 +399,15 @@ def test_the_compiled_local_step_is_the_vectorised_local_features(inputs, frame)
             y, maps = expert.features(shape, b[None], a[None], a1[None])
             tables = _plate_tables(shape)
             y_step, map_step, ok = _local_step_features(
-                b, a, a1, *tables, _center_of_mass(shape), inputs == "lever", frame == "upright", unmodelled
+                b,
+                a,
+                a1,
+                *tables,
+                _center_of_mass(shape),
+                inputs == "lever",
+                frame == "upright",
+                rep.UPRIGHT_MIN_HORIZONTAL,
+                unmodelled,
             )
             assert ok
             np.testing.assert_allclose(y_step, y[0, 0], rtol=0, atol=1e-12)
@@ -408,7 +416,15 @@ def test_the_compiled_local_step_is_the_vectorised_local_features(inputs, frame)
     shape = ObjectShape("box", (0.1, 0.08, 0.06), 0.1)
     on_face = rb.make_transform(np.eye(3), [0.05, 0.0, 0.0])
     assert not _local_step_features(
-        np.eye(4), on_face, on_face, *_plate_tables(shape), _center_of_mass(shape), True, False, unmodelled
+        np.eye(4),
+        on_face,
+        on_face,
+        *_plate_tables(shape),
+        _center_of_mass(shape),
+        True,
+        False,
+        rep.UPRIGHT_MIN_HORIZONTAL,
+        unmodelled,
     )[2]
 
 
