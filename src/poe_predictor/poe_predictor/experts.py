@@ -285,7 +285,8 @@ class LocalExpert(Expert):
     default: on faces within 60 degrees of vertical the patch frames' z is the normal's
     horizontal part, so x is the world up; representation.local_frames). A novel flap's tilted
     face then gets the frame an upright face has, and motions learned on upright faces keep
-    gravity's directions on it (measured: PoEPredictor's docstring).
+    gravity's directions on it (measured: PoEPredictor's docstring). With it, motion="normal"
+    is the translation along z of B^l, the normal's horizontal part there.
     """
 
     name = "local"

@@ -250,8 +250,9 @@ class LocalFrames:
 
     a_l, b_l: world poses T^{I,A^l_t}, T^{I,B^l_t} (...,4,4); b_l_in_b: T^{B,B^l} (...,4,4);
     gap: distance between the surface patches (m, < 0 penetrating), so that T^{A^l,B^l} is a
-    translation by gap along z of A^l combined with a half turn about x (Eq. 5.9); normal: the
-    outward surface normal at the patch in B (...,3), z of B^l unless the frames are upright.
+    translation by gap along z of A^l combined with a half turn about x (Eq. 5.9; with upright
+    frames the translation is along the true normal instead); normal: the outward surface
+    normal at the patch in B (...,3), z of B^l unless the frames are upright.
     """
 
     a_l: Array
