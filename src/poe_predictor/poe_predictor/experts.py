@@ -30,6 +30,7 @@ homogeneous ground; the information is the same, minus what cannot matter):
 from __future__ import annotations
 
 import functools
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -255,6 +256,28 @@ LOCAL_INPUTS = ("patch", "lever")
 LOCAL_FRAMES = ("patch", "upright")
 
 
+def _checked_choice(name: str, value: str, allowed: Collection[str]) -> str:
+    if value not in allowed:
+        raise ValueError(f"{name}: expected one of {sorted(allowed)}, got {value!r}")
+    return value
+
+
+class _Choice:
+    """An attribute that takes only one of the allowed strings (ValueError otherwise)."""
+
+    def __init__(self, allowed: Collection[str]) -> None:
+        self.allowed = allowed
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name, self.slot = name, f"_{name}"
+
+    def __get__(self, obj: object, owner: type | None = None) -> str | _Choice:
+        return self if obj is None else getattr(obj, self.slot)
+
+    def __set__(self, obj: object, value: str) -> None:
+        setattr(obj, self.slot, _checked_choice(self.name, value, self.allowed))
+
+
 class LocalExpert(Expert):
     """Eq. 5.7: Y = (gap of T^{A^l,B^l} (Eq. 5.9), finger translation in A^l (Eq. 5.8a)) (4-D;
     8-D with inputs="lever", see below); Z = twist of the object patch B^l (Eq. 5.8b).
@@ -299,35 +322,17 @@ class LocalExpert(Expert):
         self.inputs = inputs
         self.frame = frame
 
-    @property
-    def frame(self) -> str:
-        return self._frame
-
-    @frame.setter
-    def frame(self, value: str) -> None:
-        if value not in LOCAL_FRAMES:
-            raise ValueError(f"frame: expected one of {sorted(LOCAL_FRAMES)}, got {value!r}")
-        self._frame = value
-
-    @property
-    def inputs(self) -> str:
-        return self._inputs
-
-    @inputs.setter
-    def inputs(self, value: str) -> None:
-        if value not in LOCAL_INPUTS:
-            raise ValueError(f"inputs: expected one of {sorted(LOCAL_INPUTS)}, got {value!r}")
-        self._inputs = value
+    # Checked when set, so that setting them later (PoEPredictor._make_experts) is checked too.
+    frame = _Choice(LOCAL_FRAMES)
+    inputs = _Choice(LOCAL_INPUTS)
 
     @property
     def motion(self) -> str:
         return self._motion
 
     @motion.setter
-    def motion(self, value: str) -> None:  # checked here, so that setting it later is checked too
-        if value not in LOCAL_MOTIONS:
-            raise ValueError(f"motion: expected one of {sorted(LOCAL_MOTIONS)}, got {value!r}")
-        self._motion = value
+    def motion(self, value: str) -> None:
+        self._motion = _checked_choice("motion", value, LOCAL_MOTIONS)
         self._unmodelled = [i for i in range(6) if i not in LOCAL_MOTIONS[value]]
         self._unmodelled_mask = np.isin(np.arange(6), self._unmodelled)  # for _local_step_features
 

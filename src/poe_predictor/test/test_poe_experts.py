@@ -756,6 +756,13 @@ def test_lever_local_inputs_add_the_gravity_tilt_and_the_centre_of_mass_in_the_p
         LocalExpert(inputs="com")
     with pytest.raises(ValueError, match="inputs"):
         PoEPredictor(local_inputs="com").fit(generate_pushes(2, seed=1))
+    # Upright frames keep the tilt input the true surface's, and take only their two names.
+    upright_y, _ = LocalExpert(inputs="lever", frame="upright").features(shape, tilt, finger[None], finger[None])
+    assert upright_y[0, 0, 4] == pytest.approx(normal_world[2])
+    with pytest.raises(ValueError, match="frame"):
+        LocalExpert(frame="world")
+    with pytest.raises(ValueError, match="frame"):
+        PoEPredictor(local_frame="world").fit(generate_pushes(2, seed=1))
 
 
 def _tipped_about_the_upright_base(flap: ObjectShape, angle: float) -> np.ndarray:
