@@ -74,6 +74,15 @@ class ProductDensity:
             self.samples, self.weights, self.bandwidths, self.maps, self.sizes
         )
         self.u_flat_t = np.ascontiguousarray(self.u_flat.T)  # (6, N)
+        # Each term's highest kernel peak (log w + log of the Gaussian's normaliser), and the
+        # floors under the terms' log densities (set_term_floor; -inf: none).
+        self.peaks = np.array(
+            [
+                np.log(t.conditional.weights.max()) - 0.5 * 6 * LOG_2PI - np.log(t.conditional.bandwidths).sum()
+                for t in terms
+            ]
+        )
+        self.floors = np.full(self.k, -np.inf)
         # One term with an invertible map makes q_sum positive definite; marginal terms (rows of
         # zeros) alone leave directions unconstrained: least-norm there.
         if self.invertible.any():
@@ -93,10 +102,17 @@ class ProductDensity:
         xi = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
         return _mixture_exponentials(xi, self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes)
 
+    def set_term_floor(self, depth: float | None) -> ProductDensity:
+        """Floor every term's log density at depth nats below its highest kernel peak (None:
+        no floor): log p_k -> log(p_k + e^(peak_k - depth)). Not in the thesis (PoEPredictor's
+        term_floor): a term far below its peak at every candidate no longer decides the step."""
+        self.floors = np.full(self.k, -np.inf) if depth is None else self.peaks - float(depth)
+        return self
+
     def term_log_densities(self, xi: Array) -> Array:
-        """(P, K) log density of each term."""
+        """(P, K) log density of each term (floored, set_term_floor)."""
         _, mx, total = self._segments(xi)
-        return mx + np.log(total)
+        return np.logaddexp(mx + np.log(total), self.floors)
 
     def log_density(self, xi: Array) -> Array:
         """(P,) log product density."""
@@ -124,7 +140,9 @@ class ProductDensity:
         if not self.compiled_generations:
             raise ValueError("run_generations: at most 7 terms (numpy sums 8 or more pairwise)")
         tables = NO_TABLE if table is None else table.tables
-        _maximise_generations(pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables(), tables)
+        _maximise_generations(
+            pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables(), self.floors, tables
+        )
 
     def kernel_tables(self) -> tuple[Array, Array, Array, Array, Array]:
         """(u^T, c, A, starts, sizes): the arguments of the compiled density after the candidates."""
@@ -134,7 +152,7 @@ class ProductDensity:
         """Fixed-point (EM) steps xi <- (sum_k A_k^T A_k)^-1 sum_k A_k^T sum_i r_ki zs_ki, r = responsibilities;
         each step does not decrease the product density."""
         x = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
-        return _mean_shift_steps(x, int(steps), *self.kernel_tables(), self.u_flat, self.q_sum_inv)
+        return _mean_shift_steps(x, int(steps), *self.kernel_tables(), self.u_flat, self.q_sum_inv, self.floors)
 
     def sample(self, count: int, rng: np.random.Generator) -> Array:
         """Candidates drawn from the experts (importance sampling + Gaussian, Sec. 5.3.4), each term
@@ -229,27 +247,60 @@ def _kernel_tables_of(
 
 @njit(cache=True)
 def _mean_shift_steps(
-    x: Array, steps: int, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, u: Array, q_sum_inv: Array
+    x: Array,
+    steps: int,
+    u_t: Array,
+    c: Array,
+    a_flat: Array,
+    starts: Array,
+    sizes: Array,
+    u: Array,
+    q_sum_inv: Array,
+    floors: Array,
 ) -> Array:
     """ProductDensity.mean_shift's fixed-point steps, compiled: x <- Q^-1 sum_ki r_ki u_ki with the
-    responsibilities r_ki = e_ki / sum_i e_ki of each term's kernels at x."""
+    responsibilities r_ki = e_ki / sum_i e_ki of each term's kernels at x. With floors (any term's
+    above -inf, set_term_floor) the floor is one more component of its term, of zero slope: term
+    k counts with the weight w_k = p_k / (p_k + e^floor_k) in the sums and in Q = sum_k w_k A_k^T
+    A_k (solved per candidate), so that a step still does not decrease the floored product."""
     x = x.copy()
     p_count = len(x)
+    k_count = len(starts)
+    floored = False
+    for k in range(k_count):
+        if floors[k] > -np.inf:
+            floored = True
     weighted = np.empty(6)
+    term_weights = np.ones(k_count)
     for _ in range(steps):
-        e, _, total = _mixture_exponentials(x, u_t, c, a_flat, starts, sizes)
+        e, offsets, total = _mixture_exponentials(x, u_t, c, a_flat, starts, sizes)
         for p in range(p_count):
+            if floored:
+                for k in range(k_count):
+                    if floors[k] > -np.inf:
+                        term_weights[k] = 1.0 / (1.0 + np.exp(floors[k] - offsets[p, k] - np.log(total[p, k])))
             weighted[:] = 0.0
-            for k in range(len(starts)):
+            for k in range(k_count):
                 for i in range(starts[k], starts[k] + sizes[k]):
-                    r = e[p, i] / total[p, k]
+                    r = term_weights[k] * e[p, i] / total[p, k]
                     for j in range(6):
                         weighted[j] += r * u[i, j]
-            for j in range(6):
-                value = 0.0
-                for m in range(6):
-                    value += weighted[m] * q_sum_inv[j, m]
-                x[p, j] = value
+            if floored:
+                q = np.zeros((6, 6))
+                for k in range(k_count):
+                    for i in range(6):
+                        for m in range(6):
+                            value = 0.0
+                            for j in range(6 * k, 6 * k + 6):
+                                value += a_flat[j, i] * a_flat[j, m]
+                            q[i, m] += term_weights[k] * value
+                x[p] = np.linalg.lstsq(q, weighted)[0]
+            else:
+                for j in range(6):
+                    value = 0.0
+                    for m in range(6):
+                        value += weighted[m] * q_sum_inv[j, m]
+                    x[p, j] = value
     return x
 
 
@@ -336,6 +387,27 @@ def negative_log_product_density(xi: Array, u_t: Array, c: Array, a_flat: Array,
     return out
 
 
+@njit(cache=True)
+def negative_log_floored_density(
+    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, floors: Array
+) -> Array:
+    """negative_log_product_density with each term's log density floored: log(p_k + e^floor_k)
+    (ProductDensity.set_term_floor; a floor of -inf leaves the term as it is)."""
+    _, offsets, total = _mixture_exponentials(xi, u_t, c, a_flat, starts, sizes)
+    out = np.empty(len(xi))
+    for p in range(len(xi)):
+        s = 0.0
+        for k in range(len(starts)):
+            value = offsets[p, k] + np.log(total[p, k])
+            floor = floors[k]
+            if floor > -np.inf:
+                high = max(value, floor)
+                value = high + np.log(np.exp(value - high) + np.exp(floor - high))
+            s += value
+        out[p] = -s
+    return out
+
+
 # The table term's arguments when there is none (TableTerm.tables of no term).
 NO_TABLE = (np.zeros((0, 3)), np.zeros(3), 0.0, 0.0)
 
@@ -395,11 +467,11 @@ def table_log_density(
 
 @njit(cache=True)
 def negative_log_objective(
-    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, table: tuple
+    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, floors: Array, table: tuple
 ) -> Array:
-    """-log of the product density (Eq. 5.12) times the table term at candidates xi; table is
-    TableTerm.tables (NO_TABLE: none)."""
-    out = negative_log_product_density(xi, u_t, c, a_flat, starts, sizes)
+    """-log of the product density (Eq. 5.12; its terms floored at floors) times the table term
+    at candidates xi; table is TableTerm.tables (NO_TABLE: none)."""
+    out = negative_log_floored_density(xi, u_t, c, a_flat, starts, sizes, floors)
     if table[3] != 0.0:
         out -= table_log_density(xi, table[0], table[1], table[2], table[3])
     return out
@@ -419,12 +491,13 @@ def _maximise_generations(
     a_flat: Array,
     starts: Array,
     sizes: Array,
+    floors: Array,
     table: tuple,
 ) -> None:
     """The generations of differential evolution (Appendix C.1) on negative_log_objective, in place."""
     for gen in range(len(partners)):
         cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
-        keep_better(pop, fit, cross, negative_log_objective(cross, u_t, c, a_flat, starts, sizes, table))
+        keep_better(pop, fit, cross, negative_log_objective(cross, u_t, c, a_flat, starts, sizes, floors, table))
 
 
 @njit(cache=True)
@@ -444,23 +517,24 @@ def _maximise_refined(
     sizes: Array,
     u: Array,
     q_sum_inv: Array,
+    floors: Array,
     table: tuple,
 ) -> tuple[Array, float]:
     """PoEPredictor.maximise without modes, compiled: differential evolution from pop (Appendix
     C.1), mean-shift refinement of its refine_members best members (of the product alone: the
     table term is left out of the fixed point), and the best of the DE's best and the refined
     members: (xi (6,), log of the product times the table term)."""
-    fit = negative_log_objective(pop, u_t, c, a_flat, starts, sizes, table)
-    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes, table)
+    fit = negative_log_objective(pop, u_t, c, a_flat, starts, sizes, floors, table)
+    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes, floors, table)
     best = np.argmin(fit)
     best_xi, best_value = pop[best].copy(), -fit[best]
     members = pop[np.argsort(fit)[:refine_members]]
     if mean_shift_steps > 0:
-        members = _mean_shift_steps(members, mean_shift_steps, u_t, c, a_flat, starts, sizes, u, q_sum_inv)
+        members = _mean_shift_steps(members, mean_shift_steps, u_t, c, a_flat, starts, sizes, u, q_sum_inv, floors)
     for p in range(len(members)):
         for j in range(6):
             members[p, j] = min(max(members[p, j], lower[j]), upper[j])
-    values = -negative_log_objective(members, u_t, c, a_flat, starts, sizes, table)
+    values = -negative_log_objective(members, u_t, c, a_flat, starts, sizes, floors, table)
     for p in range(len(members)):
         if values[p] > best_value:
             best_xi, best_value = members[p].copy(), values[p]
@@ -548,7 +622,13 @@ class PoEPredictor:
     Exps. 1-3, 6-9 within +-0.0011. A stiffer floor was worse (0.3 mm: Exp. 6 +0.0365 +-
     0.0143 on the tuning pools), as lifting the object out after the maximisation had been.
     Kept off: the sunk poses cost the metric less than the motions the floor puts in their
-    place; seed.
+    place; term_floor (nats, None: off, the default): every expert term's log density is floored
+    at this far below its highest kernel peak (ProductDensity.set_term_floor; not in the thesis:
+    near a flap's balance in Exp. 3 the local term fell to -260..-430 nats at every candidate and
+    its compromise stalled the topple). Prototyped in session 32 on the tuning pools at 100 nats
+    (poe paired per push against off, Exps. 1-7): -0.0125 +- 0.0101 / -0.0013 +- 0.0009 /
+    -0.0098 +- 0.0055 / +0.0032 +- 0.0078 / -0.0000 / -0.0094 +- 0.0078 / -0.0014 +- 0.0007; not
+    yet run on the experiment pools; seed.
     """
 
     method: ClassVar[str] = "poe"
@@ -583,6 +663,7 @@ class PoEPredictor:
         touch_tolerance: float = rep.TOUCH_TOLERANCE,
         release_gap: float | None = 0.01,
         table_depth_scale: float | None = None,
+        term_floor: float | None = None,
         seed: int = 0,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
@@ -613,6 +694,7 @@ class PoEPredictor:
         self.touch_tolerance = touch_tolerance
         self.release_gap = release_gap
         self.table_depth_scale = table_depth_scale
+        self.term_floor = term_floor
         self.seed = seed
 
     # scikit-learn conventions.
@@ -646,6 +728,7 @@ class PoEPredictor:
         "touch_tolerance",
         "release_gap",
         "table_depth_scale",
+        "term_floor",
         "seed",
     )
 
@@ -861,6 +944,7 @@ class PoEPredictor:
             *product.kernel_tables(),
             product.u_flat,
             product.q_sum_inv,
+            product.floors,
             NO_TABLE if table is None else table.tables,
         )
         return xi, float(value), []
@@ -955,6 +1039,8 @@ class PoEPredictor:
                 poses.append(b)
                 logs.append(float("nan"))
                 continue
+            if self.term_floor is not None:
+                product.set_term_floor(self.term_floor)
             table = None if self.table_depth_scale is None else TableTerm(shape_vertices, b, self.table_depth_scale)
             xi, logp, alternatives = self.maximise(product, rng, track, table=table)
             if track and alternatives:
@@ -1004,6 +1090,7 @@ class PoEPredictor:
             "linear_correction_motion": "full",
             "release_gap": None,
             "table_depth_scale": None,
+            "term_floor": None,
         }
         predictor = cls(**{**before, **meta.get("hyper_parameters", {})})
         predictor.shape_kind_ = str(meta["shape_kind"])

@@ -566,6 +566,35 @@ def test_the_maximisation_with_a_table_term_keeps_the_object_out_of_the_table():
         assert value == pytest.approx(product.log_density(held)[0] + table.log_density(held)[0], rel=1e-9)
 
 
+def test_a_term_floor_stops_a_far_off_expert_from_deciding_the_step():
+    # Two terms 10 bandwidths apart along x: their product peaks half-way, 25 nats below either
+    # peak for each. Floored 10 nats below their peaks, the product's best is one term's own
+    # motion (the wider third term tips it towards A), compiled and numpy paths alike.
+    h = np.full(6, 0.001)
+    motion_a = np.array([0.005, 0.0, 0.0, 0.0, 0.0, 0.0])
+    motion_b = np.array([-0.005, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    def term(motion, width):
+        return ExpertTerm(np.eye(6), WeightedSamples(motion[None], np.ones(1), width))
+
+    product = ProductDensity([term(motion_a, h), term(motion_b, h), term(motion_a, 20.0 * h)])
+    predictor = PoEPredictor(seed=1)
+    predictor.lower_, predictor.upper_ = np.full(6, -0.02), np.full(6, 0.02)
+    compromise, _, _ = predictor.maximise(product, np.random.default_rng(0))
+    assert abs(compromise[0]) < 0.001
+    unfloored = product.term_log_densities(np.stack([motion_a, compromise]))
+    product.set_term_floor(10.0)
+    floored = product.term_log_densities(np.stack([motion_a, compromise]))
+    np.testing.assert_allclose(floored, np.logaddexp(unfloored, product.peaks - 10.0), rtol=1e-12)
+    assert floored[0, 1] == pytest.approx(product.peaks[1] - 10.0, abs=1e-6)  # B's term floored at A
+    for compiled in (True, False):
+        best, value, _ = predictor.maximise(product, np.random.default_rng(0), compiled=compiled)
+        assert np.allclose(best, motion_a, atol=2e-4)
+        assert value == pytest.approx(product.log_density(best)[0], rel=1e-9)
+    product.set_term_floor(None)
+    np.testing.assert_array_equal(product.term_log_densities(np.stack([motion_a, compromise])), unfloored)
+
+
 def test_sampling_a_product_draws_each_term_in_turn():
     # ProductDensity.sample: term k's share of the count from WeightedSamples.sample, in term
     # order from one generator, mapped back through M_k (solved; least-norm for a marginal term).
