@@ -625,10 +625,10 @@ class PoEPredictor:
     place; term_floor (nats, None: off, the default): every expert term's log density is floored
     at this far below its highest kernel peak (ProductDensity.set_term_floor; not in the thesis:
     near a flap's balance in Exp. 3 the local term fell to -260..-430 nats at every candidate and
-    its compromise stalled the topple). Prototyped in session 32 on the tuning pools at 100 nats
-    (poe paired per push against off, Exps. 1-7): -0.0125 +- 0.0101 / -0.0013 +- 0.0009 /
-    -0.0098 +- 0.0055 / +0.0032 +- 0.0078 / -0.0000 / -0.0094 +- 0.0078 / -0.0014 +- 0.0007; not
-    yet run on the experiment pools; seed.
+    its compromise stalled the topple). Measured in session 32 on the tuning pools at 100 nats
+    (poe paired per push against off, Exps. 1-7): -0.0021 +- 0.0024 / -0.0025 +- 0.0023 /
+    -0.0132 +- 0.0058 / +0.0068 +- 0.0079 / -0.0000 / -0.0045 +- 0.0080 / -0.0033 +- 0.0035;
+    not yet on the experiment pools (results/README.md); seed.
     """
 
     method: ClassVar[str] = "poe"
