@@ -272,6 +272,13 @@ def _mean_shift_steps(
             floored = True
     weighted = np.empty(6)
     term_weights = np.ones(k_count)
+    grams = np.zeros((k_count, 6, 6))  # A_k^T A_k, for Q when floored
+    if floored:
+        for k in range(k_count):
+            for i in range(6):
+                for m in range(6):
+                    for j in range(6 * k, 6 * k + 6):
+                        grams[k, i, m] += a_flat[j, i] * a_flat[j, m]
     for _ in range(steps):
         e, offsets, total = _mixture_exponentials(x, u_t, c, a_flat, starts, sizes)
         for p in range(p_count):
@@ -288,12 +295,7 @@ def _mean_shift_steps(
             if floored:
                 q = np.zeros((6, 6))
                 for k in range(k_count):
-                    for i in range(6):
-                        for m in range(6):
-                            value = 0.0
-                            for j in range(6 * k, 6 * k + 6):
-                                value += a_flat[j, i] * a_flat[j, m]
-                            q[i, m] += term_weights[k] * value
+                    q += term_weights[k] * grams[k]
                 x[p] = np.linalg.lstsq(q, weighted)[0]
             else:
                 for j in range(6):
@@ -377,14 +379,7 @@ def _mixture_exponentials(
 @njit(cache=True)
 def negative_log_product_density(xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array) -> Array:
     """-log of the product density (Eq. 5.12) at candidates xi (P,6): -sum_k (m_pk + log sum_i e_pki)."""
-    _, offsets, total = _mixture_exponentials(xi, u_t, c, a_flat, starts, sizes)
-    out = np.empty(len(xi))
-    for p in range(len(xi)):
-        s = 0.0
-        for k in range(len(starts)):
-            s += offsets[p, k] + np.log(total[p, k])
-        out[p] = -s
-    return out
+    return negative_log_floored_density(xi, u_t, c, a_flat, starts, sizes, np.full(len(starts), -np.inf))
 
 
 @njit(cache=True)
