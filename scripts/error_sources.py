@@ -13,7 +13,8 @@ distance the object's points travelled from the start, min_range its normalisati
 
 Per experiment and class: the number of pushes, their mean E_av and their share of the sum of
 E_av (the experiments' E_av is that sum over the number of pushes), and the share of the sum from
-pushes whose predicted outcome is another class. The rock_back pushes end with R_T below
+pushes whose predicted outcome is another class, and how many pushes of each class were predicted
+as which. The rock_back pushes end with R_T below
 min_range, so every step after the fall is divided by min_range (1 cm): a prediction that leaves
 the flap 3 cm away scores 3 at those steps.
 
@@ -81,6 +82,7 @@ def outcome_table(rows: list[tuple[str, str, float]]) -> dict[str, dict[str, flo
             "mean_E_av": float(np.mean([e for _, e in mine])) if mine else 0.0,
             "share": float(sum(e for _, e in mine) / total),
             "mispredicted_share": float(sum(e for p, e in mine if p != outcome) / total),
+            "predicted": {o: sum(1 for p, _ in mine if p == o) for o in OUTCOMES},
         }
     return table
 
@@ -122,7 +124,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for outcome, row in table.items():
             print(
                 f"  {outcome:9s} {row['pushes']:4d} pushes, mean E_av {row['mean_E_av']:.3f}, "
-                f"{100 * row['share']:3.0f} % of the sum ({100 * row['mispredicted_share']:.0f} % mispredicted outcome)"
+                f"{100 * row['share']:3.0f} % of the sum "
+                f"({100 * row['mispredicted_share']:.0f} % mispredicted outcome);"
+                " predicted " + " ".join(f"{o} {n}" for o, n in row["predicted"].items() if n)
             )
     print(json.dumps(report))
     return report

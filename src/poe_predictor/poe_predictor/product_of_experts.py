@@ -623,7 +623,9 @@ class PoEPredictor:
     its compromise stalled the topple). Measured in session 32 on the tuning pools at 100 nats
     (poe paired per push against off, Exps. 1-7): -0.0021 +- 0.0024 / -0.0025 +- 0.0023 /
     -0.0132 +- 0.0058 / +0.0068 +- 0.0079 / -0.0000 / -0.0045 +- 0.0080 / -0.0033 +- 0.0035;
-    not yet on the experiment pools (results/README.md); seed.
+    on the experiment pools (a full run, results/run32/all-termfloor100, paired against off) Exps.
+    1-9 -0.0017 / -0.0002 / +0.0022 +- 0.0050 / -0.0006 / +0.0000 / -0.0093 +- 0.0040 / +0.0073 +-
+    0.0016 / -0.0077 +- 0.0034 / +0.0004, and slower: kept off; seed.
     """
 
     method: ClassVar[str] = "poe"
