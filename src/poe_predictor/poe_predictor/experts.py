@@ -154,6 +154,43 @@ class Expert:
         return self
 
 
+# Twist (v, omega) dimensions of the object's motion that the global expert's local-linear
+# correction moves (kde.ConditionalKDE.linear_correction_dims): all, or the motion in the object's
+# x-y plane (v_x, v_y, omega_z; the table's plane while the object stands on its base).
+GLOBAL_CORRECTION_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "planar": (0, 1, 5)}
+# Twist (v, omega) dimensions of the contact patch's motion that a local expert models.
+LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "translation": (0, 1, 2), "normal": (2,)}
+# Inputs of a local expert: the patch relation alone (the thesis) or with the lever arm.
+LOCAL_INPUTS = ("patch", "lever")
+# Orientation of the local patch frames: the surface's (the thesis) or turned upright.
+LOCAL_FRAMES = ("patch", "upright")
+# Where a global expert measures the finger and the height from: B's origin (the thesis) or the
+# centre of mass.
+GLOBAL_ORIGINS = ("body", "com")
+
+
+def _checked_choice(name: str, value: str, allowed: Collection[str]) -> str:
+    if value not in allowed:
+        raise ValueError(f"{name}: expected one of {sorted(allowed)}, got {value!r}")
+    return value
+
+
+class _Choice:
+    """An attribute that takes only one of the allowed strings (ValueError otherwise)."""
+
+    def __init__(self, allowed: Collection[str]) -> None:
+        self.allowed = allowed
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name, self.slot = name, f"_{name}"
+
+    def __get__(self, obj: object, owner: type | None = None) -> str | _Choice:
+        return self if obj is None else getattr(obj, self.slot)
+
+    def __set__(self, obj: object, value: str) -> None:
+        setattr(obj, self.slot, _checked_choice(self.name, value, self.allowed))
+
+
 def _global_inputs(shape: ObjectShape, b: Array, a: Array, a1: Array) -> tuple[Array, Array, Array, Array]:
     rot_t = np.swapaxes(b[:, :3, :3], -1, -2)
     finger = (rot_t @ (a[:, :3, 3] - b[:, :3, 3])[..., None])[..., 0]
@@ -187,21 +224,61 @@ def _global_step_inputs(b: Array, a: Array, a1: Array, extra: Array) -> Array:
 
 
 _NO_EXTRA = np.zeros(0)
+_NO_INPUTS, _NO_MAPS = np.zeros((0, 10)), np.zeros((0, 6, 6))  # an expert that abstains: no frames
+
+
+def _relative_to_center_of_mass(y: Array, com: Array) -> Array:
+    """Global inputs (..., 10) of B's origin -> those of the centre of mass com (in B): the finger
+    centre relative to it, and its height (that of B plus up . com). In place; returns y."""
+    y[..., 0:3] -= com
+    y[..., 9] += (y[..., 6] * com[0] + y[..., 7] * com[1]) + y[..., 8] * com[2]
+    return y
 
 
 class GlobalExpert(Expert):
-    """Eq. 5.6: Y = (finger centre in B, finger translation in B, up in B, height of B) (10-D)."""
+    """Eq. 5.6: Y = (finger centre in B, finger translation in B, up in B, height of B) (10-D).
+
+    origin: where the inputs are measured from. "body" (the default, the thesis's T^{A,B}): B's
+    origin (a polyflap's hinge, shapes module). "com" (a deviation, after the thesis's outlook,
+    Sec. 6.3: experts "which encode the centre of mass frame"): the object's centre of mass, in
+    B's axes; the finger centre is taken relative to it and the height is its height. For one
+    shape the two differ by a constant shift of the finger input (which the KDE does not see)
+    and the height's; across varied shapes (Exps. 4, 6, 7) the finger's place relative to the
+    mass is what decides how a push turns the object. The motion Z stays B's body twist.
+    shape_kind: the kind of object the expert learned (set by the predictor; None: any). With
+    "com", for an object of another kind (Exp. 5's box for a polyflap model) it abstains: no
+    factor, and the other experts of the product decide; alone, it predicts no motion. (From B's
+    origin a box's inputs lay so far from a polyflap's samples that the widened conditional was
+    near flat, and "body" keeps that; from the centre of mass they do not, and the polyflap's
+    motions vetoed the box's: Exp. 5's tuning pools, poe 0.152 -> 1.024.)
+    """
 
     name = "global"
 
+    def __init__(self, kde: ConditionalKDE | None = None, origin: str = "body", shape_kind: str | None = None) -> None:
+        super().__init__(kde)
+        self.origin = origin
+        self.shape_kind = shape_kind
+
+    origin = _Choice(GLOBAL_ORIGINS)
+
     def features(self, shape, b, a, a1):
         finger, motion, up, height = _global_inputs(shape, b, a, a1)
-        y = np.concatenate([finger, motion, up, height], axis=-1)[:, None]
-        return y, _identity_maps(len(b))
+        y = np.concatenate([finger, motion, up, height], axis=-1)
+        if self.origin == "com":
+            _relative_to_center_of_mass(y, _center_of_mass(shape))
+        return y[:, None], _identity_maps(len(b))
 
     def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
+        if self._abstains(context.shape):
+            return _NO_INPUTS, _NO_MAPS
         y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, _NO_EXTRA)
+        if self.origin == "com":
+            _relative_to_center_of_mass(y, _center_of_mass(context.shape))
         return y, _IDENTITY_MAP
+
+    def _abstains(self, shape: ObjectShape) -> bool:
+        return self.origin == "com" and self.shape_kind is not None and shape.kind != self.shape_kind
 
 
 class GlobalContactExpert(Expert):
@@ -219,20 +296,24 @@ class GlobalContactExpert(Expert):
         return y, _identity_maps(len(b))
 
 
-class GlobalParamExpert(Expert):
-    """Eq. 5.14: the global expert's inputs and the object's parameter vector X (dimensions, mass)."""
+class GlobalParamExpert(GlobalExpert):
+    """Eq. 5.14: the global expert's inputs and the object's parameter vector X (dimensions, mass);
+    origin as GlobalExpert's."""
 
     name = "global_param"
 
     def features(self, shape, b, a, a1):
-        finger, motion, up, height = _global_inputs(shape, b, a, a1)
-        params = np.broadcast_to(shape_parameters(shape), (len(b), len(shape.dimensions) + 1))
-        y = np.concatenate([finger, motion, up, height, params], axis=-1)[:, None]
-        return y, _identity_maps(len(b))
+        y, maps = super().features(shape, b, a, a1)
+        params = np.broadcast_to(shape_parameters(shape), (len(b), 1, len(shape.dimensions) + 1))
+        return np.concatenate([y, params], axis=-1), maps
 
     def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
+        if self._abstains(context.shape):
+            return np.zeros((0, 11 + len(context.shape.dimensions))), _NO_MAPS
         params = _shape_parameters_of(context.shape)
         y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, params)
+        if self.origin == "com":
+            _relative_to_center_of_mass(y, _center_of_mass(context.shape))
         return y, _IDENTITY_MAP
 
 
@@ -242,40 +323,6 @@ def _shape_parameters_of(shape: ObjectShape) -> Array:
     params = shape_parameters(shape)
     params.setflags(write=False)
     return params
-
-
-# Twist (v, omega) dimensions of the object's motion that the global expert's local-linear
-# correction moves (kde.ConditionalKDE.linear_correction_dims): all, or the motion in the object's
-# x-y plane (v_x, v_y, omega_z; the table's plane while the object stands on its base).
-GLOBAL_CORRECTION_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "planar": (0, 1, 5)}
-# Twist (v, omega) dimensions of the contact patch's motion that a local expert models.
-LOCAL_MOTIONS = {"full": (0, 1, 2, 3, 4, 5), "translation": (0, 1, 2), "normal": (2,)}
-# Inputs of a local expert: the patch relation alone (the thesis) or with the lever arm.
-LOCAL_INPUTS = ("patch", "lever")
-# Orientation of the local patch frames: the surface's (the thesis) or turned upright.
-LOCAL_FRAMES = ("patch", "upright")
-
-
-def _checked_choice(name: str, value: str, allowed: Collection[str]) -> str:
-    if value not in allowed:
-        raise ValueError(f"{name}: expected one of {sorted(allowed)}, got {value!r}")
-    return value
-
-
-class _Choice:
-    """An attribute that takes only one of the allowed strings (ValueError otherwise)."""
-
-    def __init__(self, allowed: Collection[str]) -> None:
-        self.allowed = allowed
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.name, self.slot = name, f"_{name}"
-
-    def __get__(self, obj: object, owner: type | None = None) -> str | _Choice:
-        return self if obj is None else getattr(obj, self.slot)
-
-    def __set__(self, obj: object, value: str) -> None:
-        setattr(obj, self.slot, _checked_choice(self.name, value, self.allowed))
 
 
 class LocalExpert(Expert):

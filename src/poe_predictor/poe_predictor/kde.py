@@ -117,7 +117,13 @@ class ConditionalKDE:
     experts do far from their samples). linear_correction_neighbours (0: off, the thesis),
     linear_correction_ridge, linear_correction_reach and linear_correction_dims (the dimensions of
     Z it moves, None: all): the local-linear correction of the conditional's samples (see
-    _ridge_moved).
+    _ridge_moved). nearest_widening (None: off, the thesis): every conditional's kernels are
+    widened by f = max(1, d_nearest / nearest_widening), d_nearest the Mahalanobis distance (in
+    bandwidths, the square root of Eq. 5.21's) of the query's nearest sample, whether or not the
+    conditional is extrapolated: over Y the weights of Eq. 5.23 become exp(-(d_i - d_min) /
+    (2 f^2)), over Z the kernels' bandwidths f h_Z. A balloon estimator (a deviation; the
+    neighbour set stays that of Eq. 5.21) that is as sure as its scale where the query sits among
+    the samples and less sure the further it is from them.
     """
 
     def __init__(
@@ -134,6 +140,7 @@ class ConditionalKDE:
         linear_correction_ridge: float = 10.0,
         linear_correction_reach: float = 1.0,
         linear_correction_dims: tuple[int, ...] | None = None,
+        nearest_widening: float | None = None,
     ) -> None:
         self.bandwidth_scale = bandwidth_scale
         self.d_max = d_max
@@ -147,6 +154,7 @@ class ConditionalKDE:
         self.linear_correction_ridge = linear_correction_ridge
         self.linear_correction_reach = linear_correction_reach
         self.linear_correction_dims = linear_correction_dims
+        self.nearest_widening = nearest_widening
 
     def fit(self, y: Array, z: Array, bandwidths: Array | None = None) -> ConditionalKDE:
         """Store the samples (N, K) and (N, L); bandwidths (K+L,) given or from the rule of thumb."""
@@ -241,6 +249,7 @@ class ConditionalKDE:
             self.linear_correction_reach,
             self.linear_correction_ridge,
             dims,
+            0.0 if self.nearest_widening is None else float(self.nearest_widening),
         )
         return WeightedSamples(z, weights, h_z, extrapolated) if ok else None
 
@@ -269,6 +278,7 @@ class ConditionalKDE:
             "linear_correction_ridge": self.linear_correction_ridge,
             "linear_correction_reach": self.linear_correction_reach,
             "linear_correction_dims": self.linear_correction_dims,
+            "nearest_widening": self.nearest_widening,
         }
 
 
@@ -339,13 +349,16 @@ def _conditional_samples(
     correction_reach: float,
     ridge: float,
     dims: Array,
+    nearest_widening: float,
 ) -> tuple[Array, Array, Array, bool, bool]:
     """ConditionalKDE's conditional from a query's neighbours (distances dist, indices idx, sorted
     ascending; the first k_fit are the correction's), compiled: (Z_i, normalised w_i, h_Z,
     extrapolated, ok). The neighbours are those of the k_near nearest within sqrt(d_max) (Eq.
     5.21); fewer than k_min: the k_min nearest, extrapolated, kernels widened by the distance
     ratio above widening_threshold; ok is False when that case needs rows dist does not hold (a
-    bounded query's). Weights exp(-(d_i - d_min) / 2) (Eq. 5.23, shifted for numerical range)."""
+    bounded query's). Weights exp(-(d_i - d_min) / 2) (Eq. 5.23, shifted for numerical range).
+    nearest_widening > 0: the kernels over Y and Z are widened by max(1, dist[0] /
+    nearest_widening) (over Z the larger of the two widenings; 0: off)."""
     radius = np.sqrt(d_max)
     inside = 0
     for i in range(min(k_near, len(dist))):
@@ -355,15 +368,19 @@ def _conditional_samples(
     count = k_min if extrapolated else inside
     if extrapolated and (len(dist) < k_min or not np.isfinite(dist[k_min - 1])):
         return np.empty((0, z_all.shape[1])), np.empty(0), h_z, True, False
+    # Balloon-like (a deviation, nearest_widening > 0): the further the nearest sample, the wider
+    # the kernels, over Y (the weights) and Z alike.
+    balloon = max(1.0, dist[0] / nearest_widening) if nearest_widening > 0.0 else 1.0
     d = dist[:count] ** 2  # Eq. 5.21 (squared Mahalanobis distance)
-    weights = np.exp(-0.5 * (d - d.min()))  # Eq. 5.23
+    weights = np.exp(-0.5 * (d - d.min()) / balloon**2)  # Eq. 5.23
     weights /= weights.sum()
-    bandwidths = h_z
+    widen = balloon
     if extrapolated and widening:
         # Far from every sample the expert knows less: widen its kernels by the distance ratio.
         ratio = dist[0] / radius
         if ratio > widening_threshold:
-            bandwidths = h_z * max(1.0, ratio)
+            widen = max(widen, ratio)
+    bandwidths = h_z * widen if widen > 1.0 else h_z
     chosen = idx[:count]
     z = z_all[chosen]
     # How far out the query is: the min_neighbours-th nearest sample's distance over sqrt(d_max)

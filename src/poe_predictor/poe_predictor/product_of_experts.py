@@ -34,6 +34,7 @@ from poe_predictor.experts import (
     GLOBAL_CORRECTION_MOTIONS,
     Expert,
     ExpertTerm,
+    GlobalExpert,
     LocalExpert,
     ShapeExpert,
     StepContext,
@@ -558,7 +559,16 @@ class PoEPredictor:
     "full", session 8's: which dimensions of the object's motion the correction moves, see
     experts.GLOBAL_CORRECTION_MOTIONS; the planar motion varies smoothly with the push, the tilt
     jumps where a flap topples or falls back, and a fit across that jump toppled flaps that the
-    samples kept upright); population, generations,
+    samples kept upright); global_origin ("com", the default since session 33, or "body", the
+    thesis: where the global expert, and the parameter expert of Eq. 5.14, measure the finger
+    and the height from, see experts.GlobalExpert; the contact variant of Eq. 5.13 keeps B's
+    origin. On the tuning pools, session 33, poe paired per push against "body": Exps. 1-7
+    -0.0100 +- 0.0099 / +0.0140 +- 0.0166 / -0.0038 +- 0.0050 / -0.0361 +- 0.0292 / 0 (the box
+    keeps B's origin) / +0.0015 +- 0.0157 / -0.0519 +- 0.0175; the global expert alone -0.0000 /
+    -0.0204 / -0.0006 / -0.0292 / 0 / -0.0120 / -0.0706 +- 0.0194; poe_param and global_param
+    in Exps. 6, 7 within +-0.007, as they know the flange's place already); local_nearest_widening
+    (None, the default: kde.ConditionalKDE's nearest_widening for the local expert; measured in
+    session 33 and left off, results/README.md); population, generations,
     de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
     best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
@@ -641,6 +651,7 @@ class PoEPredictor:
         linear_correction_ridge: float = 10.0,
         linear_correction_reach: float = 3.0,
         linear_correction_motion: str = "planar",
+        global_origin: str = "com",
         population: int = 24,
         generations: int = 12,
         de_factor: float = 0.5,
@@ -654,6 +665,7 @@ class PoEPredictor:
         local_frame: str = "upright",
         shape_bandwidth_scale: float = 12.0,
         local_max_neighbours: int | None = 256,
+        local_nearest_widening: float | None = None,
         shape_max_neighbours: int | None = None,
         max_samples: int | None = None,
         shape_max_samples: int | None = 20000,
@@ -672,6 +684,7 @@ class PoEPredictor:
         self.linear_correction_ridge = linear_correction_ridge
         self.linear_correction_reach = linear_correction_reach
         self.linear_correction_motion = linear_correction_motion
+        self.global_origin = global_origin
         self.population = population
         self.generations = generations
         self.de_factor = de_factor
@@ -685,6 +698,7 @@ class PoEPredictor:
         self.local_frame = local_frame
         self.shape_bandwidth_scale = shape_bandwidth_scale
         self.local_max_neighbours = local_max_neighbours
+        self.local_nearest_widening = local_nearest_widening
         self.shape_max_neighbours = shape_max_neighbours
         self.max_samples = max_samples
         self.shape_max_samples = shape_max_samples
@@ -706,6 +720,7 @@ class PoEPredictor:
         "linear_correction_ridge",
         "linear_correction_reach",
         "linear_correction_motion",
+        "global_origin",
         "population",
         "generations",
         "de_factor",
@@ -719,6 +734,7 @@ class PoEPredictor:
         "local_frame",
         "shape_bandwidth_scale",
         "local_max_neighbours",
+        "local_nearest_widening",
         "shape_max_neighbours",
         "max_samples",
         "shape_max_samples",
@@ -759,6 +775,8 @@ class PoEPredictor:
                 f"got {self.linear_correction_motion!r}"
             )
         experts[0].kde.linear_correction_dims = GLOBAL_CORRECTION_MOTIONS[self.linear_correction_motion]
+        if isinstance(experts[0], GlobalExpert):
+            experts[0].origin, experts[0].shape_kind = self.global_origin, self.shape_kind_
         for expert in experts:
             if isinstance(expert, ShapeExpert):
                 expert.kde.bandwidth_scale = self.shape_bandwidth_scale
@@ -771,6 +789,7 @@ class PoEPredictor:
                 expert.frame = self.local_frame
                 if self.local_max_neighbours is not None:
                     expert.kde.max_neighbours = self.local_max_neighbours
+                expert.kde.nearest_widening = self.local_nearest_widening
         return experts
 
     # Learning.
@@ -1077,9 +1096,9 @@ class PoEPredictor:
         if meta.get("method") != cls.method:
             raise ValueError(f"model state: method {meta.get('method')!r} is not {cls.method!r}")
         # Files written before local_inputs, local_frame, linear_correction_neighbours,
-        # linear_correction_motion, release_gap and table_depth_scale existed hold the thesis'
-        # local expert, an uncorrected global expert, a correction of the full motion, no
-        # settling and no table term.
+        # linear_correction_motion, release_gap, table_depth_scale, term_floor and global_origin
+        # existed hold the thesis' local expert, an uncorrected global expert measuring from B's
+        # origin, a correction of the full motion, no settling, no table term and no floor.
         before = {
             "local_inputs": "patch",
             "local_frame": "patch",
@@ -1088,6 +1107,7 @@ class PoEPredictor:
             "release_gap": None,
             "table_depth_scale": None,
             "term_floor": None,
+            "global_origin": "body",
         }
         predictor = cls(**{**before, **meta.get("hyper_parameters", {})})
         predictor.shape_kind_ = str(meta["shape_kind"])

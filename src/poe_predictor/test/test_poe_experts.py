@@ -96,6 +96,27 @@ def test_extrapolated_conditionals_widen_by_the_distance_ratio_above_the_thresho
     assert np.allclose(kde.condition(np.array([y_far])).bandwidths, kde.h_z_)
 
 
+def test_nearest_widening_widens_by_the_nearest_samples_distance_inside_d_max_too():
+    # Samples at Y = 0 and Y = 1 only: a query between them has its nearest sample d bandwidths
+    # away, inside d_max (not extrapolated), and its kernels widen by d / nearest_widening.
+    # (Bandwidths given: 0.1 over Y, 0.05 over Z.)
+    y = np.repeat([[0.0], [1.0]], 50, axis=0)
+    z = y.copy()
+    kde = ConditionalKDE(d_max=1e6, nearest_widening=None).fit(y, z, bandwidths=np.array([0.1, 0.05]))
+    between = np.array([0.3])  # 3 bandwidths from the samples at 0
+    assert np.allclose(kde.condition(between).bandwidths, kde.h_z_)
+    kde.nearest_widening = 1.5
+    cond = kde.condition(between)
+    assert not cond.extrapolated
+    assert cond.bandwidths[0] == pytest.approx(0.05 * 3.0 / 1.5, rel=1e-9)
+    # ... and over Y: the weights of the samples at 1 (7 bandwidths away) against those at 0.
+    weight_ratio = cond.weights[cond.z[:, 0] > 0.5][0] / cond.weights[cond.z[:, 0] < 0.5][0]
+    assert weight_ratio == pytest.approx(np.exp(-0.5 * (7.0**2 - 3.0**2) / 2.0**2), rel=1e-6)
+    # On a sample, or nearer than nearest_widening: the expert's own kernels.
+    assert np.allclose(kde.condition(np.array([0.1])).bandwidths, kde.h_z_)
+    assert ConditionalKDE(**kde.get_params()).nearest_widening == 1.5
+
+
 def test_linear_correction_interpolates_between_samples_and_stays_in_their_range():
     # Z = 3 Y1 - Y2 sampled on two clusters at Y1 = -1 and +1: a query at Y1 = 0.2 has neighbours
     # within d_max on one side only. The plain conditional copies their Z; the corrected one moves
@@ -429,7 +450,15 @@ def test_the_compiled_local_step_is_the_vectorised_local_features(inputs, frame)
 
 
 @pytest.mark.parametrize(
-    "make_expert", [GlobalExpert, GlobalParamExpert, lambda: ShapeExpert("edge"), lambda: ShapeExpert("middle")]
+    "make_expert",
+    [
+        GlobalExpert,
+        GlobalParamExpert,
+        lambda: GlobalExpert(origin="com"),
+        lambda: GlobalParamExpert(origin="com"),
+        lambda: ShapeExpert("edge"),
+        lambda: ShapeExpert("middle"),
+    ],
 )
 def test_one_steps_inputs_are_the_features_of_that_step_to_the_bit(make_expert):
     # step_inputs (the rollouts' path, without numpy's broadcasting) against features() (the
@@ -445,6 +474,38 @@ def test_one_steps_inputs_are_the_features_of_that_step_to_the_bit(make_expert):
             y, maps = expert.step_inputs(StepContext(shape, b, a, a1))
             y_all, maps_all = expert.features(shape, b[None], a[None], a1[None])
             assert np.array_equal(y, y_all[0]) and np.array_equal(maps, maps_all[0])
+
+
+def test_a_global_expert_from_the_centre_of_mass_sees_where_the_flange_is():
+    # Two polyflaps whose upright flange (B's origin is its hinge) sits at either end of the bottom
+    # flange, the finger at the same place against the upright: from B's origin the inputs are
+    # equal, from the centre of mass they differ by the shift of the mass, and the height is the
+    # centre of mass's (B's height plus up . com).
+    base = ObjectShape.standard_polyflap()
+    dims = base.named_dimensions()
+    shapes = []
+    for shift in (0.0, dims["bottom_length"] - dims["thickness"]):
+        shapes.append(ObjectShape("polyflap", tuple({**dims, "shift": shift}.values()), base.mass))
+    b = rb.make_transform(rb.so3_exp(np.array([0.1, -0.2, 0.3])), np.array([0.3, 0.1, 0.02]))[None]
+    a = rb.make_transform(np.eye(3), np.array([0.3, 0.05, 0.06]))[None]
+    a1 = a.copy()
+    a1[0, :3, 3] += [0.0, 0.002, 0.0]
+    body = [GlobalExpert().features(shape, b, a, a1)[0][0, 0] for shape in shapes]
+    com = [GlobalExpert(origin="com").features(shape, b, a, a1)[0][0, 0] for shape in shapes]
+    assert np.array_equal(body[0], body[1])
+    for shape, y_body, y_com in zip(shapes, body, com):
+        c = shape.center_of_mass()
+        assert np.allclose(y_com[:3], y_body[:3] - c) and np.array_equal(y_com[3:9], y_body[3:9])
+        assert y_com[9] == pytest.approx((b[0] @ np.append(c, 1.0))[2])
+    assert abs((com[0][:3] - com[1][:3])[1]) > 0.04  # half the flange's 9.6 cm: the mass is split
+    # For an object of another kind than it learned, it abstains (no factor); from B's origin not.
+    box = ObjectShape("box", (0.1, 0.08, 0.06), 0.1)
+    for cls in (GlobalExpert, GlobalParamExpert):
+        assert len(cls(origin="com", shape_kind="polyflap").step_inputs(StepContext(box, b[0], a[0], a1[0]))[0]) == 0
+        assert len(cls(origin="com", shape_kind="box").step_inputs(StepContext(box, b[0], a[0], a1[0]))[0]) == 1
+        assert len(cls(origin="body", shape_kind="polyflap").step_inputs(StepContext(box, b[0], a[0], a1[0]))[0]) == 1
+    with pytest.raises(ValueError, match="origin"):
+        GlobalExpert(origin="hinge")
 
 
 def test_the_vectorised_exponential_is_numpys_within_two_ulp():
