@@ -124,15 +124,21 @@ def test_save_load_gives_identical_predictions(poe_model, test_trials, tmp_path)
 
 @pytest.mark.parametrize(
     ("name", "value_before"),
-    [("local_inputs", "patch"), ("linear_correction_neighbours", 0), ("linear_correction_motion", "full")],
+    [
+        ("local_inputs", "patch"),
+        ("linear_correction_neighbours", 0),
+        ("linear_correction_motion", "full"),
+        ("global_origin", "body"),
+    ],
 )
 def test_a_model_file_from_before_a_hyper_parameter_loads_with_the_behaviour_of_then(
     name, value_before, train_trials, test_trials, tmp_path
 ):
     # Model files written before local_inputs existed hold local experts of the thesis' 4-D
     # inputs, those from before linear_correction_neighbours an uncorrected global expert, those
-    # from before linear_correction_motion a correction of the full motion: they load with that
-    # behaviour, not with today's default.
+    # from before linear_correction_motion a correction of the full motion, those from before
+    # global_origin a global expert measuring from B's origin: they load with that behaviour, not
+    # with today's default.
     from poe_predictor.model_io import META_KEY
 
     model = make_predictor("poe", generations=6, **{name: value_before}).fit(train_trials[:30])
