@@ -566,7 +566,9 @@ class PoEPredictor:
     -0.0100 +- 0.0099 / +0.0140 +- 0.0166 / -0.0038 +- 0.0050 / -0.0361 +- 0.0292 / 0 (the box
     keeps B's origin) / +0.0015 +- 0.0157 / -0.0519 +- 0.0175; the global expert alone -0.0000 /
     -0.0204 / -0.0006 / -0.0292 / 0 / -0.0120 / -0.0706 +- 0.0194; poe_param and global_param
-    in Exps. 6, 7 within +-0.007, as they know the flange's place already); local_nearest_widening
+    in Exps. 6, 7 within +-0.007, as they know the flange's place already; the full run,
+    results/run33, paired against run32: poe Exp. 7 -0.0736 +- 0.0066, Exp. 6 +0.0088 +- 0.0074,
+    Exp. 3 +0.0067 +- 0.0088, Exp. 9 +0.0031 +- 0.0010, the rest within +-0.0035); local_nearest_widening
     (None, the default: kde.ConditionalKDE's nearest_widening for the local expert; measured in
     session 33 and left off, results/README.md); population, generations,
     de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
