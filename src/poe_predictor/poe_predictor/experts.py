@@ -309,7 +309,7 @@ class GlobalParamExpert(GlobalExpert):
 
     def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
         if self._abstains(context.shape):
-            return np.zeros((0, 11 + len(context.shape.dimensions))), _NO_MAPS
+            return np.zeros((0, len(self.kde.h_y_))), _NO_MAPS  # the learned kind's width, for lockstep
         params = _shape_parameters_of(context.shape)
         y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, params)
         if self.origin == "com":

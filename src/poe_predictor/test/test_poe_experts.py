@@ -500,8 +500,13 @@ def test_a_global_expert_from_the_centre_of_mass_sees_where_the_flange_is():
     assert abs((com[0][:3] - com[1][:3])[1]) > 0.04  # half the flange's 9.6 cm: the mass is split
     # For an object of another kind than it learned, it abstains (no factor); from B's origin not.
     box = ObjectShape("box", (0.1, 0.08, 0.06), 0.1)
+    rng = np.random.default_rng(4)
     for cls in (GlobalExpert, GlobalParamExpert):
-        assert len(cls(origin="com", shape_kind="polyflap").step_inputs(StepContext(box, b[0], a[0], a1[0]))[0]) == 0
+        expert = cls(origin="com", shape_kind="polyflap")
+        y = expert.features(shapes[0], b, a, a1)[0][:, 0]
+        expert.fit_samples(y + rng.normal(scale=1e-3, size=(20, y.shape[1])), rng.normal(size=(20, 6)))
+        abstained = expert.step_inputs(StepContext(box, b[0], a[0], a1[0]))[0]
+        assert abstained.shape == (0, y.shape[1])  # the learned kind's width: rollouts query together
         assert len(cls(origin="com", shape_kind="box").step_inputs(StepContext(box, b[0], a[0], a1[0]))[0]) == 1
         assert len(cls(origin="body", shape_kind="polyflap").step_inputs(StepContext(box, b[0], a[0], a1[0]))[0]) == 1
     with pytest.raises(ValueError, match="origin"):
