@@ -224,7 +224,7 @@ def _global_step_inputs(b: Array, a: Array, a1: Array, extra: Array) -> Array:
 
 
 _NO_EXTRA = np.zeros(0)
-_NO_INPUTS, _NO_MAPS = np.zeros((0, 10)), np.zeros((0, 6, 6))  # an expert that abstains: no frames
+_NO_MAPS = np.zeros((0, 6, 6))  # an expert that abstains: no frames
 
 
 def _relative_to_center_of_mass(y: Array, com: Array) -> Array:
@@ -264,18 +264,25 @@ class GlobalExpert(Expert):
 
     def features(self, shape, b, a, a1):
         finger, motion, up, height = _global_inputs(shape, b, a, a1)
-        y = np.concatenate([finger, motion, up, height], axis=-1)
+        extra = self._extra_inputs(shape)
+        y = np.concatenate([finger, motion, up, height, np.broadcast_to(extra, (len(b), len(extra)))], axis=-1)
         if self.origin == "com":
             _relative_to_center_of_mass(y, _center_of_mass(shape))
         return y[:, None], _identity_maps(len(b))
 
     def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
         if self._abstains(context.shape):
-            return _NO_INPUTS, _NO_MAPS
-        y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, _NO_EXTRA)
+            # No frames, of the learned kind's width: rollouts of several kinds query one KDE together.
+            return np.zeros((0, len(self.kde.h_y_))), _NO_MAPS
+        extra = self._extra_inputs(context.shape)
+        y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, extra)
         if self.origin == "com":
             _relative_to_center_of_mass(y, _center_of_mass(context.shape))
         return y, _IDENTITY_MAP
+
+    def _extra_inputs(self, shape: ObjectShape) -> Array:
+        """Inputs after the 10 of Eq. 5.6 (GlobalParamExpert: the parameter vector of Eq. 5.14)."""
+        return _NO_EXTRA
 
     def _abstains(self, shape: ObjectShape) -> bool:
         return self.origin == "com" and self.shape_kind is not None and shape.kind != self.shape_kind
@@ -302,19 +309,8 @@ class GlobalParamExpert(GlobalExpert):
 
     name = "global_param"
 
-    def features(self, shape, b, a, a1):
-        y, maps = super().features(shape, b, a, a1)
-        params = np.broadcast_to(shape_parameters(shape), (len(b), 1, len(shape.dimensions) + 1))
-        return np.concatenate([y, params], axis=-1), maps
-
-    def step_inputs(self, context: StepContext) -> tuple[Array, Array]:
-        if self._abstains(context.shape):
-            return np.zeros((0, len(self.kde.h_y_))), _NO_MAPS  # the learned kind's width, for lockstep
-        params = _shape_parameters_of(context.shape)
-        y = _global_step_inputs(context.object_pose, context.finger_pose, context.next_finger_pose, params)
-        if self.origin == "com":
-            _relative_to_center_of_mass(y, _center_of_mass(context.shape))
-        return y, _IDENTITY_MAP
+    def _extra_inputs(self, shape: ObjectShape) -> Array:
+        return _shape_parameters_of(shape)
 
 
 @functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)

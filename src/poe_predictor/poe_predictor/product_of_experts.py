@@ -16,7 +16,7 @@ PoELocalPredictor "poe_local", GlobalPredictor "global", GlobalContactPredictor
 
 from __future__ import annotations
 
-from functools import partial
+from functools import cached_property, partial
 from typing import Any, ClassVar
 
 import numpy as np
@@ -75,15 +75,7 @@ class ProductDensity:
             self.samples, self.weights, self.bandwidths, self.maps, self.sizes
         )
         self.u_flat_t = np.ascontiguousarray(self.u_flat.T)  # (6, N)
-        # Each term's highest kernel peak (log w + log of the Gaussian's normaliser), and the
-        # floors under the terms' log densities (set_term_floor; -inf: none).
-        self.peaks = np.array(
-            [
-                np.log(t.conditional.weights.max()) - 0.5 * 6 * LOG_2PI - np.log(t.conditional.bandwidths).sum()
-                for t in terms
-            ]
-        )
-        self.floors = np.full(self.k, -np.inf)
+        self.floors = np.full(self.k, -np.inf)  # under the terms' log densities (set_term_floor; -inf: none)
         # One term with an invertible map makes q_sum positive definite; marginal terms (rows of
         # zeros) alone leave directions unconstrained: least-norm there.
         if self.invertible.any():
@@ -102,6 +94,17 @@ class ProductDensity:
         held-out rollouts against numpy's exponential)."""
         xi = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
         return _mixture_exponentials(xi, self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes)
+
+    @cached_property
+    def peaks(self) -> Array:
+        """(K,) each term's highest kernel peak: log w + log of the Gaussian's normaliser (only
+        set_term_floor needs them, so not built with every step's product)."""
+        return np.array(
+            [
+                np.log(t.conditional.weights.max()) - 0.5 * 6 * LOG_2PI - np.log(t.conditional.bandwidths).sum()
+                for t in self.terms
+            ]
+        )
 
     def set_term_floor(self, depth: float | None) -> ProductDensity:
         """Floor every term's log density at depth nats below its highest kernel peak (None:
