@@ -518,7 +518,7 @@ def _step_costs(
     """step_objective's objective, compiled: E(q)/kT - log product density (Eq. 6.9) at twists x (P,6)."""
     cost = _fused_step_energies(x, *energy_tables) / temperature
     if with_product:
-        cost = cost + negative_log_product_density(x @ com_to_body.T, *product_tables)
+        cost = cost + negative_log_product_density(x @ com_to_body.T, product_tables)
     return cost
 
 

@@ -93,7 +93,7 @@ class ProductDensity:
         of numpy's (reductions.exp_shifted_in_place; predicted poses moved by at most 1.2e-8 on 48
         held-out rollouts against numpy's exponential)."""
         xi = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
-        return _mixture_exponentials(xi, self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes)
+        return _mixture_exponentials(xi, self.kernel_tables())
 
     @cached_property
     def peaks(self) -> Array:
@@ -145,18 +145,19 @@ class ProductDensity:
             raise ValueError("run_generations: at most 7 terms (numpy sums 8 or more pairwise)")
         tables = NO_TABLE if table is None else table.tables
         _maximise_generations(
-            pop, fit, partners, masks, factor, lower, upper, *self.kernel_tables(), self.floors, tables
+            pop, fit, partners, masks, factor, lower, upper, self.kernel_tables(), self.floors, tables
         )
 
     def kernel_tables(self) -> tuple[Array, Array, Array, Array, Array]:
-        """(u^T, c, A, starts, sizes): the arguments of the compiled density after the candidates."""
+        """(u^T, c, A, starts, sizes): the compiled density's tables, one argument of its kernels
+        (numba takes the tuple as it is)."""
         return self.u_flat_t, self.c, self.a_flat, self.starts, self.sizes
 
     def mean_shift(self, xi: Array, steps: int) -> Array:
         """Fixed-point (EM) steps xi <- (sum_k A_k^T A_k)^-1 sum_k A_k^T sum_i r_ki zs_ki, r = responsibilities;
         each step does not decrease the product density."""
         x = np.ascontiguousarray(np.atleast_2d(xi), dtype=float)
-        return _mean_shift_steps(x, int(steps), *self.kernel_tables(), self.u_flat, self.q_sum_inv, self.floors)
+        return _mean_shift_steps(x, int(steps), self.kernel_tables(), self.u_flat, self.q_sum_inv, self.floors)
 
     def sample(self, count: int, rng: np.random.Generator) -> Array:
         """Candidates drawn from the experts (importance sampling + Gaussian, Sec. 5.3.4), each term
@@ -250,23 +251,14 @@ def _kernel_tables_of(
 
 
 @njit(cache=True)
-def _mean_shift_steps(
-    x: Array,
-    steps: int,
-    u_t: Array,
-    c: Array,
-    a_flat: Array,
-    starts: Array,
-    sizes: Array,
-    u: Array,
-    q_sum_inv: Array,
-    floors: Array,
-) -> Array:
+def _mean_shift_steps(x: Array, steps: int, kernels: tuple, u: Array, q_sum_inv: Array, floors: Array) -> Array:
     """ProductDensity.mean_shift's fixed-point steps, compiled: x <- Q^-1 sum_ki r_ki u_ki with the
     responsibilities r_ki = e_ki / sum_i e_ki of each term's kernels at x. With floors (any term's
     above -inf, set_term_floor) the floor is one more component of its term, of zero slope: term
     k counts with the weight w_k = p_k / (p_k + e^floor_k) in the sums and in Q = sum_k w_k A_k^T
-    A_k (solved per candidate), so that a step still does not decrease the floored product."""
+    A_k (solved per candidate), so that a step still does not decrease the floored product.
+    kernels: ProductDensity.kernel_tables()."""
+    _, _, a_flat, starts, sizes = kernels
     x = x.copy()
     p_count = len(x)
     k_count = len(starts)
@@ -284,7 +276,7 @@ def _mean_shift_steps(
                     for j in range(6 * k, 6 * k + 6):
                         grams[k, i, m] += a_flat[j, i] * a_flat[j, m]
     for _ in range(steps):
-        e, offsets, total = _mixture_exponentials(x, u_t, c, a_flat, starts, sizes)
+        e, offsets, total = _mixture_exponentials(x, kernels)
         for p in range(p_count):
             if floored:
                 for k in range(k_count):
@@ -349,12 +341,12 @@ def _sample_terms(
 
 
 @njit(cache=True)
-def _mixture_exponentials(
-    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array
-) -> tuple[Array, Array, Array]:
+def _mixture_exponentials(xi: Array, kernels: tuple) -> tuple[Array, Array, Array]:
     """The Gaussian exponents of Eq. 5.24 for the log-sum-exp of each term of Eq. 5.12: per
     candidate p and term k, linear = xi . u_ki + c_ki, its maximum m_pk over the term's kernels,
-    e = exp(linear - m_pk) (P,N), m_pk - ||A_k xi||^2 / 2 (P,K) and the per-term sums of e (P,K)."""
+    e = exp(linear - m_pk) (P,N), m_pk - ||A_k xi||^2 / 2 (P,K) and the per-term sums of e (P,K).
+    kernels: (u^T, c, A, starts, sizes), ProductDensity.kernel_tables()."""
+    u_t, c, a_flat, starts, sizes = kernels
     p_count, n, k_count = len(xi), len(c), len(starts)
     e = np.empty((p_count, n))
     offsets = np.empty((p_count, k_count))
@@ -381,22 +373,21 @@ def _mixture_exponentials(
 
 
 @njit(cache=True)
-def negative_log_product_density(xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array) -> Array:
-    """-log of the product density (Eq. 5.12) at candidates xi (P,6): -sum_k (m_pk + log sum_i e_pki)."""
-    return negative_log_floored_density(xi, u_t, c, a_flat, starts, sizes, np.full(len(starts), -np.inf))
+def negative_log_product_density(xi: Array, kernels: tuple) -> Array:
+    """-log of the product density (Eq. 5.12) at candidates xi (P,6): -sum_k (m_pk + log sum_i e_pki);
+    kernels: ProductDensity.kernel_tables()."""
+    return negative_log_floored_density(xi, kernels, np.full(len(kernels[3]), -np.inf))
 
 
 @njit(cache=True)
-def negative_log_floored_density(
-    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, floors: Array
-) -> Array:
+def negative_log_floored_density(xi: Array, kernels: tuple, floors: Array) -> Array:
     """negative_log_product_density with each term's log density floored: log(p_k + e^floor_k)
     (ProductDensity.set_term_floor; a floor of -inf leaves the term as it is)."""
-    _, offsets, total = _mixture_exponentials(xi, u_t, c, a_flat, starts, sizes)
+    _, offsets, total = _mixture_exponentials(xi, kernels)
     out = np.empty(len(xi))
     for p in range(len(xi)):
         s = 0.0
-        for k in range(len(starts)):
+        for k in range(len(floors)):
             value = offsets[p, k] + np.log(total[p, k])
             floor = floors[k]
             if floor > -np.inf:
@@ -465,12 +456,10 @@ def table_log_density(
 
 
 @njit(cache=True)
-def negative_log_objective(
-    xi: Array, u_t: Array, c: Array, a_flat: Array, starts: Array, sizes: Array, floors: Array, table: tuple
-) -> Array:
+def negative_log_objective(xi: Array, kernels: tuple, floors: Array, table: tuple) -> Array:
     """-log of the product density (Eq. 5.12; its terms floored at floors) times the table term
     at candidates xi; table is TableTerm.tables (NO_TABLE: none)."""
-    out = negative_log_floored_density(xi, u_t, c, a_flat, starts, sizes, floors)
+    out = negative_log_floored_density(xi, kernels, floors)
     if table[3] != 0.0:
         out -= table_log_density(xi, table[0], table[1], table[2], table[3])
     return out
@@ -485,18 +474,14 @@ def _maximise_generations(
     factor: float,
     lower: Array,
     upper: Array,
-    u_t: Array,
-    c: Array,
-    a_flat: Array,
-    starts: Array,
-    sizes: Array,
+    kernels: tuple,
     floors: Array,
     table: tuple,
 ) -> None:
     """The generations of differential evolution (Appendix C.1) on negative_log_objective, in place."""
     for gen in range(len(partners)):
         cross = crossover_vectors(pop, partners[gen], masks[gen], factor, lower, upper)
-        keep_better(pop, fit, cross, negative_log_objective(cross, u_t, c, a_flat, starts, sizes, floors, table))
+        keep_better(pop, fit, cross, negative_log_objective(cross, kernels, floors, table))
 
 
 @njit(cache=True)
@@ -509,11 +494,7 @@ def _maximise_refined(
     upper: Array,
     refine_members: int,
     mean_shift_steps: int,
-    u_t: Array,
-    c: Array,
-    a_flat: Array,
-    starts: Array,
-    sizes: Array,
+    kernels: tuple,
     u: Array,
     q_sum_inv: Array,
     floors: Array,
@@ -523,17 +504,17 @@ def _maximise_refined(
     C.1), mean-shift refinement of its refine_members best members (of the product alone: the
     table term is left out of the fixed point), and the best of the DE's best and the refined
     members: (xi (6,), log of the product times the table term)."""
-    fit = negative_log_objective(pop, u_t, c, a_flat, starts, sizes, floors, table)
-    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, u_t, c, a_flat, starts, sizes, floors, table)
+    fit = negative_log_objective(pop, kernels, floors, table)
+    _maximise_generations(pop, fit, partners, masks, factor, lower, upper, kernels, floors, table)
     best = np.argmin(fit)
     best_xi, best_value = pop[best].copy(), -fit[best]
     members = pop[np.argsort(fit)[:refine_members]]
     if mean_shift_steps > 0:
-        members = _mean_shift_steps(members, mean_shift_steps, u_t, c, a_flat, starts, sizes, u, q_sum_inv, floors)
+        members = _mean_shift_steps(members, mean_shift_steps, kernels, u, q_sum_inv, floors)
     for p in range(len(members)):
         for j in range(6):
             members[p, j] = min(max(members[p, j], lower[j]), upper[j])
-    values = -negative_log_objective(members, u_t, c, a_flat, starts, sizes, floors, table)
+    values = -negative_log_objective(members, kernels, floors, table)
     for p in range(len(members)):
         if values[p] > best_value:
             best_xi, best_value = members[p].copy(), values[p]
@@ -962,7 +943,7 @@ class PoEPredictor:
             upper,
             max(int(self.refine_members), 1),
             int(self.mean_shift_steps),
-            *product.kernel_tables(),
+            product.kernel_tables(),
             product.u_flat,
             product.q_sum_inv,
             product.floors,
