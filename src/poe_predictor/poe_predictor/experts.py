@@ -353,17 +353,28 @@ class LocalExpert(Expert):
     face then gets the frame an upright face has, and motions learned on upright faces keep
     gravity's directions on it (measured: PoEPredictor's docstring). With it, motion="normal"
     is the translation along z of B^l, the normal's horizontal part there.
+
+    reach (m, None: the thesis, always a factor): a deviation; where the gap of Eq. 5.9 is larger,
+    the expert abstains (no frames). Its samples with the finger far from the object are nearly
+    all at rest, and it held flaps that the finger had left mid-topple hanging tipped (Exp. 3);
+    left off (PoEPredictor's local_reach).
     """
 
     name = "local"
 
     def __init__(
-        self, kde: ConditionalKDE | None = None, motion: str = "full", inputs: str = "lever", frame: str = "patch"
+        self,
+        kde: ConditionalKDE | None = None,
+        motion: str = "full",
+        inputs: str = "lever",
+        frame: str = "patch",
+        reach: float | None = None,
     ) -> None:
         super().__init__(kde)
         self.motion = motion
         self.inputs = inputs
         self.frame = frame
+        self.reach = reach
 
     # Checked when set, so that setting them later (PoEPredictor._make_experts) is checked too.
     frame = _Choice(LOCAL_FRAMES)
@@ -398,6 +409,9 @@ class LocalExpert(Expert):
         )
         if not ok:
             return super().step_inputs(context)
+        if self.reach is not None and y[0] > self.reach:
+            # A contact expert without a contact: it abstains (no frames).
+            return np.zeros((0, len(y))), _NO_MAPS
         return y[None], motion_map[None]
 
     def features(self, shape, b, a, a1):

@@ -554,7 +554,11 @@ class PoEPredictor:
     results/run33, paired against run32: poe Exp. 7 -0.0736 +- 0.0066, Exp. 6 +0.0088 +- 0.0074,
     Exp. 3 +0.0067 +- 0.0088, Exp. 9 +0.0031 +- 0.0010, the rest within +-0.0035); local_nearest_widening
     (None, the default: kde.ConditionalKDE's nearest_widening for the local expert; measured in
-    session 33 and left off, results/README.md); population, generations,
+    session 33 and left off, results/README.md); local_reach (m, None: off, the default; the local
+    expert abstains where the finger's sphere is further than this from the object, see
+    experts.LocalExpert; measured in session 34 on the tuning pools and left off: at 1 cm Exps. 1-7
+    -0.0001 / -0.0005 / -0.0102 +- 0.0026 / +0.0083 +- 0.0077 / +0.1410 +- 0.0143 (the box, whose
+    global expert abstains too) / +0.0020 / +0.0022, results/README.md); population, generations,
     de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
     best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
@@ -652,6 +656,7 @@ class PoEPredictor:
         shape_bandwidth_scale: float = 12.0,
         local_max_neighbours: int | None = 256,
         local_nearest_widening: float | None = None,
+        local_reach: float | None = None,
         shape_max_neighbours: int | None = None,
         max_samples: int | None = None,
         shape_max_samples: int | None = 20000,
@@ -685,6 +690,7 @@ class PoEPredictor:
         self.shape_bandwidth_scale = shape_bandwidth_scale
         self.local_max_neighbours = local_max_neighbours
         self.local_nearest_widening = local_nearest_widening
+        self.local_reach = local_reach
         self.shape_max_neighbours = shape_max_neighbours
         self.max_samples = max_samples
         self.shape_max_samples = shape_max_samples
@@ -721,6 +727,7 @@ class PoEPredictor:
         "shape_bandwidth_scale",
         "local_max_neighbours",
         "local_nearest_widening",
+        "local_reach",
         "shape_max_neighbours",
         "max_samples",
         "shape_max_samples",
@@ -776,6 +783,7 @@ class PoEPredictor:
                 if self.local_max_neighbours is not None:
                     expert.kde.max_neighbours = self.local_max_neighbours
                 expert.kde.nearest_widening = self.local_nearest_widening
+                expert.reach = self.local_reach
         return experts
 
     # Learning.
