@@ -555,10 +555,11 @@ class PoEPredictor:
     Exp. 3 +0.0067 +- 0.0088, Exp. 9 +0.0031 +- 0.0010, the rest within +-0.0035); local_nearest_widening
     (None, the default: kde.ConditionalKDE's nearest_widening for the local expert; measured in
     session 33 and left off, results/README.md); local_reach (m, None: off, the default; the local
-    expert abstains where the finger's sphere is further than this from the object, see
-    experts.LocalExpert; measured in session 34 on the tuning pools and left off: at 1 cm Exps. 1-7
-    -0.0001 / -0.0005 / -0.0102 +- 0.0026 / +0.0083 +- 0.0077 / +0.1410 +- 0.0143 (the box, whose
-    global expert abstains too) / +0.0020 / +0.0022, results/README.md); population, generations,
+    expert abstains where the finger's sphere is further than this from a tipped object of the
+    learned kind, see experts.LocalExpert; measured in session 34 on the tuning pools, poe paired
+    per push against off, at 1 cm: Exps. 1-7 +0.0000 / -0.0019 +- 0.0013 / -0.0086 +- 0.0026 /
+    -0.0008 +- 0.0031 / 0 / +0.0018 +- 0.0017 / +0.0020 +- 0.0018; abstaining wherever the finger
+    is that far, tipped or not, lost in Exps. 4 and 5, results/README.md); population, generations,
     de_factor, de_crossover (Appendix C.1); mean_shift_steps, refine_members (refinement of the
     best DE members); rest_fraction
     (largest share of at-rest samples kept in the shape experts: when most training steps are
@@ -783,7 +784,7 @@ class PoEPredictor:
                 if self.local_max_neighbours is not None:
                     expert.kde.max_neighbours = self.local_max_neighbours
                 expert.kde.nearest_widening = self.local_nearest_widening
-                expert.reach = self.local_reach
+                expert.reach, expert.reach_kind = self.local_reach, self.shape_kind_
         return experts
 
     # Learning.

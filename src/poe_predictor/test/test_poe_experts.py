@@ -903,33 +903,42 @@ def test_a_tipped_flap_the_finger_still_holds_is_left_as_it_is():
 
 
 def test_local_expert_abstains_beyond_its_reach(pushes):
-    # A contact expert without a contact: with reach set, a finger whose sphere is further than
-    # reach from the object gives no frames, and a nearer one the inputs it gives without reach.
+    # No contact and nothing else holding the object up: with reach set, a finger whose sphere is
+    # further than reach from a tipped object of the learned kind gives no frames; a nearer one,
+    # an object at rest or one of another kind, the inputs it gives without reach.
     shape = ObjectShape.standard_polyflap()
-    near_and_far = _fit_expert(LocalExpert(ConditionalKDE(), reach=0.01), pushes)
+    near_and_far = _fit_expert(LocalExpert(ConditionalKDE(), reach=0.01, reach_kind="polyflap"), pushes)
     unlimited = LocalExpert(ConditionalKDE())
     unlimited.kde = near_and_far.kde
-    b = rb.make_transform(np.eye(3), np.array([0.4, 0.0, 0.004]))
-    for gap, abstains in ((0.002, False), (0.0099, False), (0.0101, True), (0.05, True)):
-        # The finger centre behind the upright flange's back face (y = 0 in B), at mid height.
-        centre = np.array([0.4, -rep.FINGER_SPHERE_RADIUS - gap, 0.054])
-        a = rb.make_transform(np.eye(3), centre)
-        a1 = rb.make_transform(np.eye(3), centre + [0.0, 0.002, 0.0])
-        context = StepContext(shape, b, a, a1)
-        y, maps = near_and_far.step_inputs(context)
-        y_all, maps_all = unlimited.step_inputs(context)
-        np.testing.assert_allclose(y_all[0, 0], gap, atol=1e-12)
-        if abstains:
-            assert y.shape == (0, y_all.shape[1]) and maps.shape == (0, 6, 6)
-            assert near_and_far.prepare(context) == []
-        else:
-            np.testing.assert_array_equal(y, y_all)
-            np.testing.assert_array_equal(maps, maps_all)
-            assert len(near_and_far.prepare(context)) == 1
+    resting = rb.make_transform(np.eye(3), np.array([0.4, 0.0, 0.004]))
+    # Tipped 20 degrees about the bottom flange's front edge (y = 0.1 m in B, on the table).
+    corner = rb.make_transform(np.eye(3), np.array([0.4, 0.1, 0.0]))
+    tip = rb.make_transform(rb.so3_exp(np.array([-np.radians(20.0), 0.0, 0.0])), np.zeros(3))
+    tipped = corner @ tip @ rb.transform_inverse(corner) @ resting
+    for b, tipped_over in ((resting, False), (tipped, True)):
+        for gap, beyond in ((0.002, False), (0.0099, False), (0.0101, True), (0.05, True)):
+            # The finger centre behind the upright flange's back face (y = 0 in B), at mid height.
+            centre = b[:3, :3] @ np.array([0.0, -rep.FINGER_SPHERE_RADIUS - gap, 0.05]) + b[:3, 3]
+            a = rb.make_transform(np.eye(3), centre)
+            a1 = rb.make_transform(np.eye(3), centre + b[:3, 1] * 0.002)
+            context = StepContext(shape, b, a, a1)
+            y, maps = near_and_far.step_inputs(context)
+            y_all, maps_all = unlimited.step_inputs(context)
+            np.testing.assert_allclose(y_all[0, 0], gap, atol=1e-9)
+            if beyond and tipped_over:
+                assert y.shape == (0, y_all.shape[1]) and maps.shape == (0, 6, 6)
+                assert near_and_far.prepare(context) == []
+            else:
+                np.testing.assert_array_equal(y, y_all)
+                np.testing.assert_array_equal(maps, maps_all)
+                assert len(near_and_far.prepare(context)) == 1
+            near_and_far.reach_kind = "box"  # a polyflap is then of another kind: never abstains
+            np.testing.assert_array_equal(near_and_far.step_inputs(context)[0], y_all)
+            near_and_far.reach_kind = "polyflap"
 
 
 def test_predictor_hands_its_local_reach_to_the_local_expert(pushes):
     predictor = PoEPredictor(local_reach=0.02).fit(pushes[:10])
     (local,) = [e for e in predictor.experts_ if isinstance(e, LocalExpert)]
-    assert local.reach == 0.02
+    assert local.reach == 0.02 and local.reach_kind == "polyflap"
     assert PoEPredictor().fit(pushes[:10]).experts_[1].reach is None
