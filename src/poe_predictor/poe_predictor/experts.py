@@ -355,8 +355,8 @@ class LocalExpert(Expert):
     is the translation along z of B^l, the normal's horizontal part there.
 
     reach (m, None: the thesis, always a factor), reach_kind: a deviation; where the gap of Eq.
-    5.9 is larger and the object, of kind reach_kind (the learned one, set by the predictor), is
-    off every stable resting pose (nothing holds it up), the expert abstains (no frames). Its
+    5.9 is larger and the object, of kind reach_kind (the learned one, set by the predictor;
+    None: any kind), is off every stable resting pose (nothing holds it up), the expert abstains (no frames). Its
     samples with the finger far from the object are nearly all at rest, and it held flaps that
     the finger had left mid-topple hanging tipped (Exp. 3). An object of another kind keeps it:
     its global expert abstains already (GlobalExpert), and the shape experts alone cannot carry
@@ -417,7 +417,7 @@ class LocalExpert(Expert):
         if (
             self.reach is not None
             and y[0] > self.reach
-            and context.shape.kind == self.reach_kind
+            and self.reach_kind in (None, context.shape.kind)
             and _off_every_rest(context.shape, context.object_pose)
         ):
             # No contact, and nothing else holds the object up: it abstains (no frames).

@@ -934,6 +934,8 @@ def test_local_expert_abstains_beyond_its_reach(pushes):
                 assert len(near_and_far.prepare(context)) == 1
             near_and_far.reach_kind = "box"  # a polyflap is then of another kind: never abstains
             np.testing.assert_array_equal(near_and_far.step_inputs(context)[0], y_all)
+            near_and_far.reach_kind = None  # any kind
+            assert len(near_and_far.step_inputs(context)[0]) == (0 if beyond and tipped_over else 1)
             near_and_far.reach_kind = "polyflap"
 
 
