@@ -40,7 +40,7 @@ from poe_predictor import representation as rep
 from poe_predictor.kde import ConditionalKDE, WeightedSamples
 from poe_predictor.representation import FINGER_SPHERE_RADIUS
 from pushcell_common import rigid_body as rb
-from pushcell_common.shapes import ObjectShape, resting_orientation_angles
+from pushcell_common.shapes import ObjectShape
 
 Array = np.ndarray
 
@@ -356,9 +356,9 @@ class LocalExpert(Expert):
 
     reach (m, None: the thesis, always a factor), reach_kind: a deviation; where the gap of Eq.
     5.9 is larger and the object, of kind reach_kind (the learned one, set by the predictor;
-    None: any kind), is off every stable resting pose (nothing holds it up), the expert abstains (no frames). Its
-    samples with the finger far from the object are nearly all at rest, and it held flaps that
-    the finger had left mid-topple hanging tipped (Exp. 3). An object of another kind keeps it:
+    None: any kind), is off every stable resting pose (nothing holds it up), the expert abstains
+    (no frames). Its samples with the finger far from the object are nearly all at rest, and it
+    held flaps that the finger had left mid-topple hanging tipped (Exp. 3). An object of another kind keeps it:
     its global expert abstains already (GlobalExpert), and the shape experts alone cannot carry
     the motion. See PoEPredictor's local_reach.
     """
@@ -418,7 +418,7 @@ class LocalExpert(Expert):
             self.reach is not None
             and y[0] > self.reach
             and self.reach_kind in (None, context.shape.kind)
-            and _off_every_rest(context.shape, context.object_pose)
+            and rep.off_every_rest(context.shape, context.object_pose)
         ):
             # No contact, and nothing else holds the object up: it abstains (no frames).
             return np.zeros((0, len(y))), _NO_MAPS
@@ -477,17 +477,6 @@ def _plate_tables(shape: ObjectShape) -> tuple[Array, Array, Array]:
         np.ascontiguousarray([p.rotation for p in plates], dtype=float),
         np.ascontiguousarray([p.half_extents for p in plates], dtype=float),
     )
-
-
-@functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)
-def _stable_rests(shape: ObjectShape) -> tuple[Array, ...]:
-    return tuple(shape.stable_resting_poses())
-
-
-def _off_every_rest(shape: ObjectShape, object_pose: Array) -> bool:
-    """Whether the object is turned more than rep.SETTLE_ANGLE from every stable resting pose."""
-    angles, _ = resting_orientation_angles(object_pose[:3, :3], list(_stable_rests(shape)))
-    return bool(angles.min() > rep.SETTLE_ANGLE)
 
 
 @functools.lru_cache(maxsize=SHAPE_CACHE_SIZE)

@@ -1061,7 +1061,7 @@ class PoEPredictor:
             moved = _moved_by_twist(b, np.ascontiguousarray(xi, dtype=float))
             if self.release_gap is not None:
                 if rests is None:
-                    rests = shape.stable_resting_poses()
+                    rests = rep.stable_rests(shape)
                     start_rest = rep.starting_rest(rests, b0)
                 moved = rep.settled_when_released(shape, moved, a[t + 1], rests, start_rest, self.release_gap)
             b = moved

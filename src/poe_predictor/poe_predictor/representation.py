@@ -17,6 +17,8 @@ Contents:
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,7 +147,24 @@ def whole_finger_gap(shape: ObjectShape, finger_pose: Array, object_pose: Array,
     return min(float(distances[0]) - FINGER_SPHERE_RADIUS, float(distances[1:].min()) - FINGER_ROD_RADIUS)
 
 
-def starting_rest(rests: list[Array], object_pose: Array) -> Array:
+@functools.lru_cache(maxsize=4096)
+def stable_rests(shape: ObjectShape) -> tuple[Array, ...]:
+    """shape.stable_resting_poses(), cached per shape (read-only: one convex hull per shape, not
+    one per rollout or step)."""
+    rests = tuple(shape.stable_resting_poses())
+    for rest in rests:
+        rest.setflags(write=False)
+    return rests
+
+
+def off_every_rest(shape: ObjectShape, object_pose: Array) -> bool:
+    """Whether the object at object_pose (4,4) is turned more than SETTLE_ANGLE from every stable
+    resting pose (nothing but a support holds it so)."""
+    angles, _ = resting_orientation_angles(object_pose[:3, :3], list(stable_rests(shape)))
+    return bool(angles.min() > SETTLE_ANGLE)
+
+
+def starting_rest(rests: Sequence[Array], object_pose: Array) -> Array:
     """The stable resting pose of rests (ObjectShape.stable_resting_poses()) nearest to
     object_pose (4,4)."""
     return rests[int(np.argmin(resting_orientation_angles(object_pose[:3, :3], rests)[0]))]
@@ -155,7 +174,7 @@ def settled_when_released(
     shape: ObjectShape,
     object_t1: Array,
     finger_t1: Array,
-    rests: list[Array],
+    rests: Sequence[Array],
     start_rest: Array,
     release_gap: float,
 ) -> Array:
